@@ -1,0 +1,235 @@
+"""Newton-Raphson AC power flow in polar coordinates with a sparse Jacobian.
+
+Unknowns are the voltage angles of PV and PQ buses and the magnitudes of PQ buses; the
+equations are the active-power mismatch at PV and PQ buses and the reactive-power
+mismatch at PQ buses (slack: V and angle fixed). The Jacobian uses the complex
+derivatives of S = diag(V) conj(Y V) (Zimmerman, MATPOWER technical note 2)::
+
+    dS/dVa = j diag(V) conj(diag(I) - Y diag(V))
+    dS/dVm = diag(V) conj(Y diag(V/|V|)) + conj(diag(I)) diag(V/|V|)
+
+Generator Q limits are not enforced (the benchmark cases are solved as given).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
+
+from numpy.typing import NDArray
+
+from psdse_gym.cases import ISOLATED, PQ, PV, REF, Case
+from psdse_gym.errors import PowerFlowError
+from psdse_gym.grid.ybus import build_ybus
+
+
+@dataclass(frozen=True, eq=False)
+class PowerFlowResult:
+    """Solved operating point (system base, bus-table / generator-table order).
+
+    Attributes
+    ----------
+    vm_pu, va_rad
+        Bus voltage magnitude (pu) and angle (rad), shape ``(n_bus,)``.
+    pg_pu, qg_pu
+        Generator outputs, shape ``(n_gen,)``; 0 for out-of-service units.
+    converged, iterations, max_mismatch_pu
+        Newton-Raphson outcome: final infinity-norm of the power mismatch (pu).
+    """
+
+    vm_pu: NDArray[np.float64]
+    va_rad: NDArray[np.float64]
+    pg_pu: NDArray[np.float64]
+    qg_pu: NDArray[np.float64]
+    converged: bool
+    iterations: int
+    max_mismatch_pu: float
+
+    @property
+    def v(self) -> NDArray[np.complex128]:
+        """Complex bus voltages, pu."""
+        return self.vm_pu * np.exp(1j * self.va_rad)
+
+
+def bus_types(case: Case) -> tuple[int, NDArray[np.int64], NDArray[np.int64]]:
+    """Slack position, PV positions and PQ positions as the power flow uses them.
+
+    A PV bus without an in-service generator is solved as PQ (as MATPOWER does); of several
+    slack buses the first is the reference and the others are PV.
+    """
+    gens = case.generators
+    has_gen = np.zeros(case.n_bus, dtype=bool)
+    has_gen[case.bus_index(gens.bus_id[gens.in_service])] = True
+    kind = case.buses.bus_type.copy()
+    kind[(kind == PV) & ~has_gen] = PQ
+    refs = np.flatnonzero((kind == REF) & has_gen)
+    if len(refs) == 0:
+        raise PowerFlowError(f"case {case.name!r}: no slack bus with an in-service generator")
+    kind[refs[1:]] = PV
+    pv = np.flatnonzero(kind == PV)
+    pq = np.flatnonzero(kind == PQ)
+    return int(refs[0]), pv, pq
+
+
+def check_connected(case: Case, branch_in_service: NDArray[np.bool_] | None = None) -> None:
+    """Raise `PowerFlowError` if the in-service network is not one island."""
+    active = case.buses.bus_type != ISOLATED
+    mask = case.branches.in_service if branch_in_service is None else np.asarray(branch_in_service, bool)
+    f = case.bus_index(case.branches.from_bus[mask])
+    t = case.bus_index(case.branches.to_bus[mask])
+    n = case.n_bus
+    graph = sp.coo_matrix((np.ones(len(f)), (f, t)), shape=(n, n))
+    n_comp, labels = connected_components(graph, directed=False)
+    slack_label = labels[bus_types(case)[0]]
+    cut_off = active & (labels != slack_label)
+    if np.any(cut_off):
+        raise PowerFlowError(
+            f"case {case.name!r} is islanded: buses {case.buses.bus_id[cut_off].tolist()} "
+            "are not connected to the slack bus by in-service branches"
+        )
+    if np.any(~active):
+        raise PowerFlowError(
+            f"case {case.name!r}: isolated buses (type 4) {case.buses.bus_id[~active].tolist()} "
+            "are not supported; remove them from the case"
+        )
+
+
+def _jacobian(
+    ybus: sp.csr_matrix, v: NDArray[np.complex128], pvpq: NDArray[np.int64], pq: NDArray[np.int64]
+) -> sp.csr_matrix:
+    i_bus = ybus @ v
+    diag_v = sp.diags(v)
+    diag_vnorm = sp.diags(v / np.abs(v))
+    ds_dva = 1j * diag_v @ np.conj(sp.diags(i_bus) - ybus @ diag_v)
+    ds_dvm = diag_v @ np.conj(ybus @ diag_vnorm) + np.conj(sp.diags(i_bus)) @ diag_vnorm
+    ds_dva, ds_dvm = ds_dva.tocsr(), ds_dvm.tocsr()
+    j11 = ds_dva[pvpq][:, pvpq].real
+    j12 = ds_dvm[pvpq][:, pq].real
+    j21 = ds_dva[pq][:, pvpq].imag
+    j22 = ds_dvm[pq][:, pq].imag
+    return sp.bmat([[j11, j12], [j21, j22]], format="csc")
+
+
+def solve_power_flow(
+    case: Case, tol: float = 1e-10, max_iter: int = 30, *, raise_on_failure: bool = True
+) -> PowerFlowResult:
+    """Solve the AC power flow of ``case`` by Newton-Raphson.
+
+    Parameters
+    ----------
+    case
+        The network; the start point is the case's Vm / Va with generator set-points Vg.
+    tol
+        Convergence tolerance on the infinity norm of the mismatch, pu.
+    max_iter
+        Newton iterations allowed.
+    raise_on_failure
+        Raise `PowerFlowError` when not converged (default); else return with
+        ``converged=False``.
+
+    Raises
+    ------
+    PowerFlowError
+        No slack, islanded network, or no convergence (naming the worst bus and mismatch).
+    """
+    check_connected(case)
+    slack, pv, pq = bus_types(case)
+    pvpq = np.concatenate([pv, pq])
+    gens = case.generators
+    on = gens.in_service
+    gen_pos = case.bus_index(gens.bus_id)
+    ybus = build_ybus(case)
+
+    s_load = (case.buses.pd_mw + 1j * case.buses.qd_mvar) / case.base_mva
+    s_gen_bus = np.zeros(case.n_bus, dtype=complex)
+    np.add.at(s_gen_bus, gen_pos[on], (gens.pg_mw[on] + 1j * gens.qg_mvar[on]) / case.base_mva)
+    s_bus = s_gen_bus - s_load
+
+    vm = case.buses.vm_pu.copy()
+    va = np.deg2rad(case.buses.va_deg)
+    vm[gen_pos[on]] = gens.vg_pu[on]  # generator set-points (last generator at a bus wins)
+    v = vm * np.exp(1j * va)
+
+    def mismatch(v: NDArray[np.complex128]) -> NDArray[np.float64]:
+        mis = v * np.conj(ybus @ v) - s_bus
+        return np.concatenate([mis[pvpq].real, mis[pq].imag])
+
+    f = mismatch(v)
+    norm = float(np.max(np.abs(f))) if f.size else 0.0
+    iterations = 0
+    n_pvpq = len(pvpq)
+    while norm > tol and iterations < max_iter:
+        iterations += 1
+        jac = _jacobian(ybus, v, pvpq, pq)
+        dx = spla.spsolve(jac, -f)
+        if not np.all(np.isfinite(dx)):
+            break
+        va[pvpq] += dx[:n_pvpq]
+        vm[pq] += dx[n_pvpq:]
+        v = vm * np.exp(1j * va)
+        f = mismatch(v)
+        norm = float(np.max(np.abs(f)))
+        if not np.isfinite(norm):
+            break
+    converged = bool(np.isfinite(norm) and norm <= tol)
+    if not converged and raise_on_failure:
+        worst = int(np.nanargmax(np.abs(f))) if np.any(np.isfinite(f)) else 0
+        kind = "P" if worst < n_pvpq else "Q"
+        bus = pvpq[worst] if worst < n_pvpq else pq[worst - n_pvpq]
+        raise PowerFlowError(
+            f"case {case.name!r}: power flow did not converge in {iterations} iterations "
+            f"(tol {tol:g}); worst mismatch {abs(f[worst]):.3g} pu ({kind}) at bus "
+            f"{int(case.buses.bus_id[bus])}"
+        )
+    pg, qg = _generator_outputs(case, ybus, v, s_load, slack, pv)
+    return PowerFlowResult(
+        vm_pu=np.abs(v),
+        va_rad=np.angle(v),
+        pg_pu=pg,
+        qg_pu=qg,
+        converged=converged,
+        iterations=iterations,
+        max_mismatch_pu=norm,
+    )
+
+
+def _generator_outputs(
+    case: Case,
+    ybus: sp.csr_matrix,
+    v: NDArray[np.complex128],
+    s_load: NDArray[np.complex128],
+    slack: int,
+    pv: NDArray[np.int64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Generator P and Q after the solve.
+
+    P is fixed except at the slack bus, whose first generator takes the balance. The
+    reactive output of a bus is shared among its generators in proportion to their Q
+    ranges (equally when ranges are not given), as MATPOWER's ``pfsoln`` does.
+    """
+    gens = case.generators
+    on = gens.in_service
+    pos = case.bus_index(gens.bus_id)
+    s_inj = v * np.conj(ybus @ v) + s_load  # what the generators at each bus produce
+    pg = np.where(on, gens.pg_mw / case.base_mva, 0.0)
+    qg = np.zeros(len(gens))
+
+    at_slack = np.flatnonzero(on & (pos == slack))
+    others = pg[at_slack[1:]].sum()
+    pg[at_slack[0]] = s_inj[slack].real - others
+
+    controlled = np.isin(pos, np.concatenate([[slack], pv])) & on
+    q_range = np.abs(gens.qmax_mvar - gens.qmin_mvar)
+    weight = np.where(controlled, np.where(q_range > 0, q_range, 1.0), 0.0)
+    # Buses where some units have a range and some not: share equally there.
+    bus_weight = np.bincount(pos, weights=weight, minlength=case.n_bus)
+    share = np.divide(weight, bus_weight[pos], out=np.zeros_like(weight), where=bus_weight[pos] > 0)
+    qg[controlled] = (share * s_inj[pos].imag)[controlled]
+    # Units at PQ buses keep their specified Q.
+    fixed = on & ~controlled
+    qg[fixed] = gens.qg_mvar[fixed] / case.base_mva
+    return pg, qg
