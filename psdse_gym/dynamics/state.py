@@ -1,0 +1,57 @@
+"""Layout of the state vector, defined once.
+
+For a system of n classical machines the state is ``x`` of shape ``(..., 2n)``:
+
+========== ============ =========== ===========================================
+index      symbol       unit        meaning
+========== ============ =========== ===========================================
+0 .. n-1   delta_i      rad         rotor angle in the synchronous reference frame
+n .. 2n-1  Delta omega  rad/s       rotor speed deviation omega_i - omega_s
+========== ============ =========== ===========================================
+
+Any leading axes are batch axes (episodes, sigma points, ...). Use these helpers instead of
+indexing by hand.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def n_machines_of(x: NDArray) -> int:
+    """Number of machines n of a state array of shape ``(..., 2n)``."""
+    size = x.shape[-1]
+    if size % 2:
+        raise ValueError(f"state has odd length {size}; expected 2n = [delta (n), omega (n)]")
+    return size // 2
+
+
+def delta_of(x: NDArray) -> NDArray:
+    """Rotor angles, rad, shape ``(..., n)`` (a view)."""
+    return x[..., : n_machines_of(x)]
+
+
+def omega_of(x: NDArray) -> NDArray:
+    """Speed deviations, rad/s, shape ``(..., n)`` (a view)."""
+    return x[..., n_machines_of(x) :]
+
+
+def join_state(delta_rad: NDArray, omega_rad_s: NDArray) -> NDArray[np.float64]:
+    """Stack ``delta (..., n)`` and ``omega (..., n)`` into ``x (..., 2n)``."""
+    return np.concatenate([delta_rad, omega_rad_s], axis=-1)
+
+
+def angle_slice(n: int) -> slice:
+    """Slice of the angle entries in a state of n machines."""
+    return slice(0, n)
+
+
+def speed_slice(n: int) -> slice:
+    """Slice of the speed entries in a state of n machines."""
+    return slice(n, 2 * n)
+
+
+def wrap_angle(angle_rad: NDArray) -> NDArray:
+    """Wrap angles to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - angle_rad, 2 * np.pi)
