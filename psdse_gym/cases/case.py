@@ -222,7 +222,7 @@ class Case:
                 out.reshape(-1)[k] = self._index[int(b)]
             except (KeyError, ValueError, TypeError):
                 raise CaseError(
-                    f"unknown bus {b!r} in case {self.name!r}; buses are "
+                    f"unknown bus {b.item()!r} in case {self.name!r}; buses are "
                     f"{_summarize(self.buses.bus_id)}"
                 ) from None
         return out

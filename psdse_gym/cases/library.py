@@ -211,6 +211,8 @@ def read_machine_sidecar(path: str | Path, generators: Generators) -> Machines:
             if reader.fieldnames is None or set(columns) - set(reader.fieldnames):
                 raise CaseError(f"{path}: machine file needs the columns {', '.join(columns)}")
             rows = [{k: float(r[k]) for k in columns} for r in reader]
+    except CaseError:
+        raise  # CaseError is a ValueError: keep it from being reworded below
     except OSError as exc:
         raise CaseError(f"cannot read machine file {str(path)!r}: {exc.strerror}") from None
     except (TypeError, ValueError):

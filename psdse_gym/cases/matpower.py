@@ -54,16 +54,18 @@ def _strip_comments(text: str) -> str:
 
 def _parse_matrix(body: str, table: str, source: str, line_no: int) -> NDArray[np.float64]:
     rows = []
-    for k, raw in enumerate(re.split(r"[;\n]", body)):
-        tokens = raw.replace(",", " ").split()
-        if not tokens:
-            continue
-        try:
-            rows.append([float(t) for t in tokens])
-        except ValueError:
-            raise CaseError(
-                f"{source}: mpc.{table} near line {line_no + k}: cannot read {raw.strip()!r} as numbers"
-            ) from None
+    for line_offset, line in enumerate(body.split("\n")):
+        for raw in line.split(";"):
+            tokens = raw.replace(",", " ").split()
+            if not tokens:
+                continue
+            try:
+                rows.append([float(t) for t in tokens])
+            except ValueError:
+                raise CaseError(
+                    f"{source}: mpc.{table} near line {line_no + line_offset}: "
+                    f"cannot read {raw.strip()!r} as numbers"
+                ) from None
     if not rows:
         raise CaseError(f"{source}: mpc.{table} is empty")
     widths = {len(r) for r in rows}

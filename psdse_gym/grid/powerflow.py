@@ -208,8 +208,10 @@ def _generator_outputs(
     """Generator P and Q after the solve.
 
     P is fixed except at the slack bus, whose first generator takes the balance. The
-    reactive output of a bus is shared among its generators in proportion to their Q
-    ranges (equally when ranges are not given), as MATPOWER's ``pfsoln`` does.
+    reactive output of a bus is shared among its generators as MATPOWER's ``pfsoln`` does:
+    each unit sits at the same fraction of its own Q range,
+    ``Q_i = Qmin_i + (Q_bus - Qmin_bus) / (Qmax_bus - Qmin_bus) (Qmax_i - Qmin_i)``
+    (bus sums over its units), and units share equally where the bus range is zero.
     """
     gens = case.generators
     on = gens.in_service
@@ -223,12 +225,15 @@ def _generator_outputs(
     pg[at_slack[0]] = s_inj[slack].real - others
 
     controlled = np.isin(pos, np.concatenate([[slack], pv])) & on
-    q_range = np.abs(gens.qmax_mvar - gens.qmin_mvar)
-    weight = np.where(controlled, np.where(q_range > 0, q_range, 1.0), 0.0)
-    # Buses where some units have a range and some not: share equally there.
-    bus_weight = np.bincount(pos, weights=weight, minlength=case.n_bus)
-    share = np.divide(weight, bus_weight[pos], out=np.zeros_like(weight), where=bus_weight[pos] > 0)
-    qg[controlled] = (share * s_inj[pos].imag)[controlled]
+    q_bus = s_inj.imag[pos]
+    qmin = np.where(controlled, gens.qmin_mvar / case.base_mva, 0.0)
+    qmax = np.where(controlled, gens.qmax_mvar / case.base_mva, 0.0)
+    n_units = np.bincount(pos, weights=controlled.astype(float), minlength=case.n_bus)[pos]
+    qmin_bus = np.bincount(pos, weights=qmin, minlength=case.n_bus)[pos]
+    range_bus = np.bincount(pos, weights=qmax - qmin, minlength=case.n_bus)[pos]
+    fraction = np.divide(q_bus - qmin_bus, range_bus, out=np.zeros_like(q_bus), where=range_bus != 0)
+    shared = np.where(range_bus != 0, qmin + fraction * (qmax - qmin), q_bus / np.maximum(n_units, 1))
+    qg[controlled] = np.where(n_units == 1, q_bus, shared)[controlled]
     # Units at PQ buses keep their specified Q.
     fixed = on & ~controlled
     qg[fixed] = gens.qg_mvar[fixed] / case.base_mva
