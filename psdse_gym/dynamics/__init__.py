@@ -8,6 +8,7 @@ from psdse_gym.dynamics.simulate import (
     Trajectory,
     angle_from_coi,
     rk4_step,
+    rk4_step_jacobian,
     simulate,
     simulate_system,
 )
@@ -33,6 +34,6 @@ __all__ = [
     "BusFault", "DEFAULT_DT_S", "Event", "FaultClear", "LineTrip", "LoadStep", "MAX_ANGLE_FROM_COI_RAD",
     "MachineInit", "PHASES", "RK4Integrator", "Scenario", "StageSchedule", "SwingSystem", "Trajectory",
     "angle_from_coi", "build_schedule", "build_swing_system", "electrical_power", "electrical_power_jacobian",
-    "initialize_machines", "internal_emf", "machine_currents", "prepare_scenario", "rk4_step", "simulate",
+    "initialize_machines", "internal_emf", "machine_currents", "prepare_scenario", "rk4_step", "rk4_step_jacobian", "simulate",
     "simulate_system", "stack_systems", "swing_jacobian", "swing_rhs",
 ]

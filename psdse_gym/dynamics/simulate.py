@@ -49,6 +49,30 @@ def rk4_step(
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def rk4_step_jacobian(
+    x: NDArray, h: float, y_red: NDArray, e_mag: NDArray, p_mech: NDArray, m: NDArray, d: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`rk4_step` and its exact Jacobian d x_next / d x, ``(B, 2n)`` and ``(B, 2n, 2n)``.
+
+    Differentiates the four RK4 stages by the chain rule (``J_s = A(x_s) (I + c h J_{s-1})``
+    with ``A = d swing_rhs / dx``), so the EKF linearizes the discrete map it predicts with.
+    """
+    eye = np.eye(x.shape[-1])
+    k1 = swing_rhs(x, y_red, e_mag, p_mech, m, d)
+    j1 = swing_jacobian(x, y_red, e_mag, m, d)
+    x2 = x + (0.5 * h) * k1
+    k2 = swing_rhs(x2, y_red, e_mag, p_mech, m, d)
+    j2 = swing_jacobian(x2, y_red, e_mag, m, d) @ (eye + (0.5 * h) * j1)
+    x3 = x + (0.5 * h) * k2
+    k3 = swing_rhs(x3, y_red, e_mag, p_mech, m, d)
+    j3 = swing_jacobian(x3, y_red, e_mag, m, d) @ (eye + (0.5 * h) * j2)
+    x4 = x + h * k3
+    k4 = swing_rhs(x4, y_red, e_mag, p_mech, m, d)
+    j4 = swing_jacobian(x4, y_red, e_mag, m, d) @ (eye + h * j3)
+    x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x_next, eye + (h / 6.0) * (j1 + 2.0 * j2 + 2.0 * j3 + j4)
+
+
 def angle_from_coi(delta_rad: NDArray, m: NDArray) -> NDArray[np.float64]:
     """delta_i - delta_COI, shape ``(..., n)``; ``m (..., n)`` are the inertias M_i."""
     coi = np.sum(m * delta_rad, axis=-1, keepdims=True) / np.sum(m, axis=-1, keepdims=True)

@@ -1,0 +1,123 @@
+"""The measurement function h and its Jacobian: PMU quantities from the rotor angles.
+
+Every measured phasor is linear in the internal EMFs, ``u = A E'`` with
+``E'_j = |E'_j| exp(j delta_j)``, for a stage-dependent matrix A:
+
+* bus voltages at PMU buses: rows of the reconstruction matrix, ``V = K E'``;
+* machine (stator) currents: rows of the reduced admittance, ``I = Y_red E'``;
+* branch currents leaving a PMU bus: ``(Y_end K) E'``.
+
+Terminal powers are ``S = V_t conj(I)`` at the generator's terminal bus: these are the
+quantities a PMU at the terminal sees (``Q_term = Q_internal - x'_d |I|^2`` for R_a = 0).
+With ``D_kj = d u_k / d delta_j = j A_kj E'_j``::
+
+    d|u_k|/d delta_j   = Re(conj(u_k) D_kj) / |u_k|
+    d angle(u_k)/d delta_j = Im(D_kj / u_k)
+    dS_i/d delta_j     = DV_ij conj(I_i) + V_i conj(DI_ij)
+
+Measurements do not depend on the speeds, so d z / d omega = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from psdse_gym.dynamics.swing import internal_emf
+
+#: Phasors smaller than this (pu) have no defined angle (bolted-fault bus); derivatives 0.
+ZERO_PHASOR_PU = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class MeasurementMatrices:
+    """Stage-dependent matrices of h; leading axes are batch/stage axes, last is ``n``.
+
+    Attributes
+    ----------
+    v_pmu
+        ``(..., n_pmu, n)``: voltage at each PMU bus.
+    v_term
+        ``(..., n_pg, n)``: terminal voltage of each measured generator.
+    y_term
+        ``(..., n_pg, n)``: stator current of each measured generator.
+    i_branch
+        ``(..., n_ib, n)``: current leaving a PMU bus on each measured branch.
+    """
+
+    v_pmu: NDArray[np.complex128]
+    v_term: NDArray[np.complex128]
+    y_term: NDArray[np.complex128]
+    i_branch: NDArray[np.complex128]
+
+    def take(self, index: tuple) -> MeasurementMatrices:
+        """Index every array with the same leading index (e.g. ``(batch, stage)``)."""
+        return MeasurementMatrices(self.v_pmu[index], self.v_term[index], self.y_term[index], self.i_branch[index])
+
+
+def _apply(a: NDArray, e: NDArray) -> NDArray[np.complex128]:
+    return (a @ e[..., None])[..., 0]
+
+
+def measure(
+    delta_rad: NDArray, e_mag_pu: NDArray, mats: MeasurementMatrices, kinds: tuple[str, ...]
+) -> NDArray[np.float64]:
+    """Noise-free measurement vector, ``(..., m)``, blocks in the order of ``kinds``.
+
+    Parameters
+    ----------
+    delta_rad
+        Rotor angles ``(..., n)``.
+    e_mag_pu
+        |E'| ``(..., n)`` (broadcasting).
+    mats
+        Matrices of the stage in force, broadcasting against ``delta_rad[..., None, :]``.
+    kinds
+        Channel kinds present (a sub-sequence of `CHANNEL_KINDS`).
+    """
+    e = internal_emf(delta_rad, e_mag_pu)
+    parts = []
+    if "p_gen" in kinds or "q_gen" in kinds:
+        s_term = _apply(mats.v_term, e) * np.conj(_apply(mats.y_term, e))
+        if "p_gen" in kinds:
+            parts.append(s_term.real)
+        if "q_gen" in kinds:
+            parts.append(s_term.imag)
+    for mag, ang, a in (("vm", "va", mats.v_pmu), ("i_mag", "i_ang", mats.i_branch)):
+        if mag in kinds or ang in kinds:
+            u = _apply(a, e)
+            if mag in kinds:
+                parts.append(np.abs(u))
+            if ang in kinds:
+                parts.append(np.angle(u))
+    return np.concatenate(parts, axis=-1)
+
+
+def measure_jacobian(
+    delta_rad: NDArray, e_mag_pu: NDArray, mats: MeasurementMatrices, kinds: tuple[str, ...]
+) -> NDArray[np.float64]:
+    """dh/d delta, ``(..., m, n)`` (the speed columns of dh/dx are zero)."""
+    e = internal_emf(delta_rad, e_mag_pu)
+    je = 1j * e[..., None, :]  # d E'_j / d delta_j, as a row
+    parts = []
+    if "p_gen" in kinds or "q_gen" in kinds:
+        v_t, i_g = _apply(mats.v_term, e), _apply(mats.y_term, e)
+        ds = (mats.v_term * je) * np.conj(i_g)[..., None] + v_t[..., None] * np.conj(mats.y_term * je)
+        if "p_gen" in kinds:
+            parts.append(ds.real)
+        if "q_gen" in kinds:
+            parts.append(ds.imag)
+    for mag, ang, a in (("vm", "va", mats.v_pmu), ("i_mag", "i_ang", mats.i_branch)):
+        if mag in kinds or ang in kinds:
+            u = _apply(a, e)[..., None]
+            du = a * je
+            size = np.abs(u)
+            live = size > ZERO_PHASOR_PU
+            safe_u = np.where(live, u, 1.0)
+            if mag in kinds:
+                parts.append(np.where(live, (np.conj(u) * du).real / np.where(live, size, 1.0), 0.0))
+            if ang in kinds:
+                parts.append(np.where(live, (du / safe_u).imag, 0.0))
+    return np.concatenate(parts, axis=-2)
