@@ -281,10 +281,16 @@ def _check_finite(x: NDArray, t_s: float) -> None:
 def _run_rk4(system: SwingSystem, dt_s: float, n_steps: int, record_every: int) -> NDArray[np.float64]:
     integrator = RK4Integrator(system, dt_s)
     records = [integrator.x.copy()]
-    for _ in range(n_steps // record_every):
-        records.append(integrator.step(record_every).copy())
-        _check_finite(integrator.x, integrator.t_s)
+    # A diverging run overflows on its way to inf/NaN; let it, and report it as a SimulationError.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(n_steps // record_every):
+            records.append(integrator.step(record_every).copy())
+            _check_finite(integrator.x, integrator.t_s)
     return np.stack(records, axis=1)
+
+
+#: solve_ivp methods that use a Jacobian (the explicit ones warn when given one).
+_IMPLICIT_METHODS = ("Radau", "BDF", "LSODA")
 
 
 def _run_solve_ivp(
@@ -304,11 +310,12 @@ def _run_solve_ivp(
                 sol = solve_ivp(
                     lambda _t, z: swing_rhs(z, y, e, pm, m, d), (t_a, t_b), x, method=method,
                     rtol=rtol, atol=atol, dense_output=True,
-                    jac=lambda _t, z: swing_jacobian(z, y, e, m, d),
+                    **({"jac": lambda _t, z: swing_jacobian(z, y, e, m, d)} if method in _IMPLICIT_METHODS else {}),
                 )
                 if not sol.success:
                     raise SimulationError(f"solve_ivp ({method}) failed in scenario {b}, stage {s}: {sol.message}")
-                out[b, in_stage] = sol.sol(t_rec[in_stage]).T
+                if in_stage.any():  # a stage may fall between two recorded times
+                    out[b, in_stage] = sol.sol(t_rec[in_stage]).T
                 x = sol.y[:, -1]
         out[b, -1] = x
     _check_finite(out.reshape(-1, out.shape[-1]), t_end)
