@@ -70,7 +70,7 @@ def find_branch(case: Case, from_bus: int, to_bus: int, circuit: int, in_service
     return int(rows[circuit])
 
 
-def _check_not_islanded(case: Case, in_service: NDArray[np.bool_], what: str) -> None:
+def check_not_islanded(case: Case, in_service: NDArray[np.bool_], what: str) -> None:
     f = case.bus_index(case.branches.from_bus[in_service])
     t = case.bus_index(case.branches.to_bus[in_service])
     graph = sp.coo_matrix((np.ones(len(f)), (f, t)), shape=(case.n_bus, case.n_bus))
@@ -114,7 +114,7 @@ def build_schedule(case: Case, scenario: Scenario, power_flow: PowerFlowResult) 
             elif isinstance(event, LineTrip):
                 row = find_branch(case, event.from_bus, event.to_bus, event.circuit, in_service)
                 in_service[row] = False
-                _check_not_islanded(case, in_service, f"tripping line {event.from_bus}-{event.to_bus} at {t} s")
+                check_not_islanded(case, in_service, f"tripping line {event.from_bus}-{event.to_bus} at {t} s")
             elif isinstance(event, LoadStep):
                 pos = _bus_position(case, event.bus, "LoadStep")
                 ds = (event.dp_mw + 1j * event.dq_mvar) / case.base_mva

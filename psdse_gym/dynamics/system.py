@@ -158,14 +158,15 @@ def stack_systems(systems: Sequence[SwingSystem], n_stages: int | None = None) -
     if len(n_machines) != 1:
         raise ScenarioError(f"systems to stack have different machine counts {sorted(n_machines)}")
     s_max = max(s.n_stages for s in systems) if n_stages is None else n_stages
-    padded = [_pad_stages(s, s_max) for s in systems]
+    padded = [pad_stages(s, s_max) for s in systems]
     out = {
         name: np.concatenate([getattr(s, name) for s in padded]) for name in _FIELDS if name != "machine_bus"
     }
     return SwingSystem(**out, machine_bus=systems[0].machine_bus)
 
 
-def _pad_stages(system: SwingSystem, n_stages: int) -> SwingSystem:
+def pad_stages(system: SwingSystem, n_stages: int) -> SwingSystem:
+    """``system`` with its stage lists padded to ``n_stages`` (last stage repeated, never entered)."""
     extra = n_stages - system.n_stages
     if extra < 0:
         raise ScenarioError(f"scenario has {system.n_stages} stages, more than the {n_stages} allowed")

@@ -1,0 +1,12 @@
+"""Gymnasium environments: `DSEEnv`, the native `DSEVectorEnv`, samplers and registration."""
+
+from psdse_gym.envs.dse_env import DSEEnv
+from psdse_gym.envs.engine import EnvConfig, EpisodeEngine
+from psdse_gym.envs.registration import ENV_IDS, register_envs
+from psdse_gym.envs.sampler import FixedScenario, ModelError, ScenarioSampler, scale_loading, tripable_branches
+from psdse_gym.envs.vector_env import DSEVectorEnv
+
+__all__ = [
+    "DSEEnv", "DSEVectorEnv", "ENV_IDS", "EnvConfig", "EpisodeEngine", "FixedScenario", "ModelError",
+    "ScenarioSampler", "register_envs", "scale_loading", "tripable_branches",
+]

@@ -1,0 +1,187 @@
+"""`DSEEnv`: one episode of dynamic state estimation as a Gymnasium environment."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from psdse_gym.dynamics.stages import PHASES
+from psdse_gym.envs.engine import ACTION_BOUND, Z_BOUND, EnvConfig, EpisodeEngine
+
+
+def observation_space_of(engine: EpisodeEngine) -> spaces.Dict:
+    """The observation space of one episode slot."""
+    cfg = engine.config
+    return spaces.Dict(
+        {
+            "z": spaces.Box(-Z_BOUND, Z_BOUND, shape=(engine.m,), dtype=cfg.dtype),
+            "mask": spaces.MultiBinary(engine.m),
+            "stage": spaces.Discrete(cfg.max_stages),
+            "t": spaces.Box(0.0, cfg.episode_length_s, shape=(1,), dtype=cfg.dtype),
+        }
+    )
+
+
+def action_space_of(engine: EpisodeEngine) -> spaces.Box:
+    """The action space of one episode slot: [delta (rad), omega (rad/s)]."""
+    return spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape=(2 * engine.n,), dtype=np.float64)
+
+
+def reset_options(options: dict | None, batch: int) -> tuple[list, list]:
+    """Per-slot fixed scenarios and load scales from ``options`` (``scenario``, ``load_scale``)."""
+    options = options or {}
+    unknown = set(options) - {"scenario", "load_scale"}
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(unknown)}; use 'scenario' and/or 'load_scale'")
+    scenario = options.get("scenario")
+    scenarios = list(scenario) if isinstance(scenario, (list, tuple)) else [scenario] * batch
+    scale = options.get("load_scale")
+    scales = list(scale) if isinstance(scale, (list, tuple, np.ndarray)) else [scale] * batch
+    if len(scenarios) != batch or len(scales) != batch:
+        raise ValueError(f"options give {len(scenarios)} scenarios / {len(scales)} load scales for {batch} envs")
+    return scenarios, scales
+
+
+class DSEEnv(gym.Env):
+    """Dynamic state estimation of a multi-machine power system from noisy PMU reports.
+
+    ## Description
+
+    The truth is a classical-machine swing simulation of ``case`` (Kron-reduced network,
+    constant-impedance loads) through a disturbance: a fault, cleared after some cycles,
+    usually by tripping a line. Each step is one PMU report; the agent answers with its
+    estimate of every generator's rotor angle and speed at the time of that report.
+
+    ## Action Space
+
+    ``Box(-1e3, 1e3, (2n,), float64)``: ``[delta_1..delta_n (rad), dw_1..dw_n (rad/s)]``,
+    rotor angles in the synchronous frame (any branch: errors are wrapped) and speed
+    deviations from synchronous speed. Non-finite or mis-shaped actions raise `ActionError`.
+
+    ## Observation Space
+
+    ``Dict``:
+
+    =======  ========================  ======================================================
+    key      space                     meaning
+    =======  ========================  ======================================================
+    z        Box(m,) dtype             measurements (layout: ``model.layout.names``): terminal
+                                       P, Q (pu), bus Vm (pu), Va (rad), [branch I (pu, rad)];
+                                       0 where the channel did not arrive
+    mask     MultiBinary(m)            1 where the channel arrived and exists in this stage
+    stage    Discrete(max_stages)      telemetered network stage (index into the model's stages)
+    t        Box(0, length, (1,))      time of this report, s
+    =======  ========================  ======================================================
+
+    ## Rewards
+
+    ``-mean_i [(wrap(delta_hat_i - delta_i) / s_delta)^2, ((dw_hat_i - dw_i) / s_dw)^2]``
+    over the 2n states, with scales ``reward_scale = (0.01 rad, 0.01 rad/s)``. A perfect
+    estimate scores 0. ``info`` has the per-state errors and, after scoring, the true
+    state of the scored report (never one still to be estimated).
+
+    ## Starting State
+
+    The pre-disturbance equilibrium of the drawn operating point. ``reset``'s ``info`` has
+    ``prior_mean`` (the truth plus N(0, prior_cov) noise) and ``prior_cov``, which the
+    model (``env.unwrapped.model``) also holds.
+
+    ## Episode End
+
+    1. Termination: never (estimation does not fail the episode).
+    2. Truncation: after ``episode_length_s * rate_hz`` scored reports.
+
+    ## Arguments
+
+    ``case`` (name, path or `Case`), ``pmu`` (`PMUConfig` or dict), ``sampler``
+    (`ScenarioSampler`), ``scenario`` (a fixed `Scenario` instead of a sampler),
+    ``episode_length_s``, ``substeps_per_report`` (RK4 steps per report, default 8),
+    ``process_noise_pu`` (std of the mechanical-power noise of the truth, default 1e-3),
+    ``prior_std`` ((rad, rad/s)), ``model_error`` (`ModelError`, dict or True: the model
+    the estimator gets is wrong, the truth is not), ``dtype`` ("float64" or "float32" for
+    ``z`` and ``t``), ``reward_scale``, ``max_stages``, ``render_mode`` ("rgb_array").
+    ``reset(options={"scenario": Scenario, "load_scale": float})`` fixes one episode.
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.config = EnvConfig.build(**kwargs)
+        self.engine = EpisodeEngine(self.config, batch_size=1)
+        self.observation_space = observation_space_of(self.engine)
+        self.action_space = action_space_of(self.engine)
+        self._rows = np.array([0])
+        self._estimates: list[NDArray[np.float64]] = []
+        self._started = False
+
+    @property
+    def model(self):
+        """The `SystemModel` an estimator may use (a batch of one, refreshed at every reset)."""
+        return self.engine.model
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        scenarios, scales = reset_options(options, 1)
+        self.engine.reset([0], [self.np_random], scenarios, scales)
+        self._estimates = []
+        self._started = True
+        info = {key: value[0] for key, value in self.engine.reset_info([0]).items()}
+        return self._observe(), info
+
+    def _observe(self) -> dict[str, Any]:
+        obs = self.engine.observation(self._rows)
+        return {"z": obs["z"][0], "mask": obs["mask"][0], "stage": int(obs["stage"][0]), "t": obs["t"][0]}
+
+    def step(self, action: NDArray):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        if self.engine.k[0] >= self.engine.T:
+            raise RuntimeError("the episode is over (truncated); call reset()")
+        a = self.engine.check_actions(action, self._rows)
+        reward, info = self.engine.score(a, self._rows)
+        truncated = bool(self.engine.advance(self._rows)[0])
+        if self.render_mode is not None:
+            self._estimates.append(a[0].copy())
+        info = {key: value[0] for key, value in info.items()}
+        info["phase"] = PHASES[int(info["phase"])]
+        return self._observe(), float(reward[0]), False, truncated, info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """Actual vs estimated rotor angles so far, as an RGB array (``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            return None
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        engine, n = self.engine, self.engine.n
+        k = int(engine.k[0])
+        t = engine.t_s[: k + 1]
+        fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=100)
+        true_deg = np.rad2deg(engine.x_true[0, : k + 1, :n])
+        for i in range(n):
+            line = ax.plot(t, true_deg[:, i], lw=1.2)[0]
+            if self._estimates:
+                est = np.rad2deg(np.array(self._estimates)[:, i])
+                ax.plot(t[: len(est)], est, ls="--", lw=1.0, color=line.get_color())
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("rotor angle (deg)")
+        ax.set_title(f"{self.config.case.name}: actual (solid) vs estimated (dashed)")
+        fig.tight_layout()
+        fig.canvas.draw()
+        image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        plt.close(fig)
+        return image

@@ -1,0 +1,41 @@
+"""Registered environment ids (importing `psdse_gym` registers them).
+
+=================================  ========  ==================================================
+id                                 case      episodes
+=================================  ========  ==================================================
+psdse_gym/WSCC9-v0                 wscc9     random fault-and-trip, 5 s
+psdse_gym/IEEE14-v0                ieee14    random fault-and-trip, 5 s
+psdse_gym/NewEngland39-v0          ieee39    random fault-and-trip, 5 s
+psdse_gym/WSCC9-Paper-v0           wscc9     the paper's: bolted fault at bus 8 at 1 s, line 8-9
+                                             tripped 2 cycles later; 10 s
+psdse_gym/NewEngland39-Paper-v0    ieee39    the paper's: fault at bus 4 at 1 s, line 4-14
+                                             tripped 2 cycles later; 10 s
+=================================  ========  ==================================================
+
+All use the paper's PMU set (every bus voltage phasor plus generator P and Q, sigma 1e-2,
+60 reports/s) unless overridden with ``pmu=``.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from psdse_gym.dynamics.events import Scenario
+
+ENTRY_POINT = "psdse_gym.envs.dse_env:DSEEnv"
+VECTOR_ENTRY_POINT = "psdse_gym.envs.vector_env:DSEVectorEnv"
+
+ENV_IDS: dict[str, dict] = {
+    "psdse_gym/WSCC9-v0": {"case": "wscc9"},
+    "psdse_gym/IEEE14-v0": {"case": "ieee14"},
+    "psdse_gym/NewEngland39-v0": {"case": "ieee39"},
+    "psdse_gym/WSCC9-Paper-v0": {"case": "wscc9", "scenario": Scenario.paper_wscc9(), "episode_length_s": 10.0},
+    "psdse_gym/NewEngland39-Paper-v0": {"case": "ieee39", "scenario": Scenario.paper_ieee39(), "episode_length_s": 10.0},
+}
+
+
+def register_envs() -> None:
+    """Register every id in `ENV_IDS` (idempotent)."""
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT, kwargs=dict(kwargs))

@@ -1,0 +1,184 @@
+"""Episode draws: operating point and disturbance (`ScenarioSampler`), and model errors.
+
+A sampler turns the env's seeded generator into ``(Scenario, load_scale)``. Randomness comes
+only from the generator passed in, so episodes are reproducible from the env seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from psdse_gym.cases import Case
+from psdse_gym.dynamics.events import BusFault, FaultClear, LineTrip, Scenario
+from psdse_gym.dynamics.stages import check_not_islanded
+from psdse_gym.errors import PsdseError, ScenarioError
+
+
+class Sampler(Protocol):
+    """Anything that draws an episode's disturbance and loading."""
+
+    def sample(self, rng: np.random.Generator, case: Case, report_interval_s: float) -> tuple[Scenario, float]:
+        """Return ``(scenario, load_scale)``."""
+        ...
+
+    @property
+    def rejects_unstable(self) -> bool:
+        """Whether draws that lose synchronism are redrawn."""
+        ...
+
+
+@dataclass(frozen=True)
+class FixedScenario:
+    """Always the same scenario and loading (the ``-Paper-v0`` tasks)."""
+
+    scenario: Scenario
+    load_scale: float = 1.0
+
+    def sample(self, rng: np.random.Generator, case: Case, report_interval_s: float) -> tuple[Scenario, float]:
+        return self.scenario, self.load_scale
+
+    @property
+    def rejects_unstable(self) -> bool:
+        return False
+
+
+@dataclass(frozen=True)
+class ScenarioSampler:
+    """Random fault-and-trip episodes.
+
+    Parameters
+    ----------
+    load_scale_range
+        Uniform range of the factor applied to every load and to every generator's
+        scheduled P (the slack takes the rest).
+    fault_buses
+        Bus numbers a fault may hit; None = every bus.
+    bolted_prob
+        Probability of a bolted fault; otherwise the fault has reactance drawn uniformly
+        from ``fault_reactance_pu_range`` (pu, on the system base).
+    fault_time_s_range
+        Uniform range of the fault time, rounded to the report grid.
+    clearing_cycles_range
+        Inclusive range of the clearing delay in whole cycles of the case frequency.
+    trip_line
+        Clear by tripping a random in-service branch at the fault bus whose loss does not
+        split the network (if the bus has none, the fault clears without a trip).
+    reject_unstable
+        Redraw episodes that lose synchronism.
+    """
+
+    load_scale_range: tuple[float, float] = (0.9, 1.1)
+    fault_buses: tuple[int, ...] | None = None
+    bolted_prob: float = 0.5
+    fault_reactance_pu_range: tuple[float, float] = (0.005, 0.05)
+    fault_time_s_range: tuple[float, float] = (0.5, 1.5)
+    clearing_cycles_range: tuple[int, int] = (2, 6)
+    trip_line: bool = True
+    reject_unstable: bool = True
+
+    def __post_init__(self) -> None:
+        lo, hi = self.load_scale_range
+        if not 0 < lo <= hi:
+            raise ScenarioError(f"load_scale_range must satisfy 0 < low <= high, got {self.load_scale_range}")
+        if not 0.0 <= self.bolted_prob <= 1.0:
+            raise ScenarioError(f"bolted_prob must be in [0, 1], got {self.bolted_prob}")
+        c_lo, c_hi = self.clearing_cycles_range
+        if not 1 <= c_lo <= c_hi:
+            raise ScenarioError(f"clearing_cycles_range must satisfy 1 <= low <= high, got {self.clearing_cycles_range}")
+        x_lo, x_hi = self.fault_reactance_pu_range
+        if not 0 < x_lo <= x_hi:
+            raise ScenarioError(f"fault_reactance_pu_range must be positive, got {self.fault_reactance_pu_range}")
+        t_lo, t_hi = self.fault_time_s_range
+        if not 0 < t_lo <= t_hi:
+            raise ScenarioError(f"fault_time_s_range must satisfy 0 < low <= high, got {self.fault_time_s_range}")
+
+    @property
+    def rejects_unstable(self) -> bool:
+        return self.reject_unstable
+
+    def sample(self, rng: np.random.Generator, case: Case, report_interval_s: float) -> tuple[Scenario, float]:
+        """Draw ``(scenario, load_scale)`` from ``rng`` (a fixed number of draws per call)."""
+        buses = case.buses.bus_id if self.fault_buses is None else np.array(self.fault_buses)
+        for b in buses:
+            if not case.has_bus(int(b)):
+                raise ScenarioError(f"fault_buses: unknown bus {int(b)} in case {case.name!r}")
+        load_scale = float(rng.uniform(*self.load_scale_range))
+        bus = int(rng.choice(buses))
+        bolted = bool(rng.random() < self.bolted_prob)
+        x_fault = float(rng.uniform(*self.fault_reactance_pu_range))
+        t_fault = float(np.round(rng.uniform(*self.fault_time_s_range) / report_interval_s) * report_interval_s)
+        cycles = int(rng.integers(self.clearing_cycles_range[0], self.clearing_cycles_range[1] + 1))
+        choice = float(rng.random())
+        t_clear = t_fault + cycles / case.f_hz
+        events: list = [BusFault(bus, t_fault, 0.0 if bolted else 1j * x_fault), FaultClear(t_clear)]
+        name = f"fault at bus {bus} ({'bolted' if bolted else f'x={x_fault:.3f} pu'}) at {t_fault:.3f} s, {cycles} cycles"
+        if self.trip_line:
+            candidates = tripable_branches(case, bus)
+            if candidates:
+                f, t, circuit = candidates[int(choice * len(candidates))]
+                events.append(LineTrip(f, t, t_clear, circuit))
+                name += f", line {f}-{t} tripped"
+        return Scenario(tuple(events), name=name), load_scale
+
+
+def tripable_branches(case: Case, bus: int) -> list[tuple[int, int, int]]:
+    """``(from, to, circuit)`` of in-service branches at ``bus`` whose loss keeps one island."""
+    br = case.branches
+    out = []
+    seen: dict[tuple[int, int], int] = {}
+    for row in np.flatnonzero(br.in_service):
+        f, t = int(br.from_bus[row]), int(br.to_bus[row])
+        key = (min(f, t), max(f, t))
+        circuit = seen.get(key, 0)
+        seen[key] = circuit + 1
+        if bus not in (f, t):
+            continue
+        mask = br.in_service.copy()
+        mask[row] = False
+        try:
+            check_not_islanded(case, mask, "trip")
+        except ScenarioError:
+            continue
+        out.append((f, t, circuit))
+    return out
+
+
+def scale_loading(case: Case, load_scale: float) -> Case:
+    """``case`` with every load and every generator's scheduled P multiplied by ``load_scale``."""
+    if load_scale == 1.0:
+        return case
+    buses = dataclasses.replace(case.buses, pd_mw=case.buses.pd_mw * load_scale, qd_mvar=case.buses.qd_mvar * load_scale)
+    gens = dataclasses.replace(case.generators, pg_mw=case.generators.pg_mw * load_scale)
+    return case.replace(buses=buses, generators=gens)
+
+
+@dataclass(frozen=True)
+class ModelError:
+    """How wrong the estimator's model is: each machine's H and x'_d and each bus load are
+    scaled by ``1 + U(-rel, rel)``, drawn per episode from the env's generator. The truth
+    is not affected.
+    """
+
+    h_rel: float = 0.10
+    xd_prime_rel: float = 0.10
+    load_rel: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("h_rel", "xd_prime_rel", "load_rel"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise PsdseError(f"ModelError.{name} must be in [0, 1), got {value}")
+
+    def perturb(self, case: Case, rng: np.random.Generator) -> Case:
+        """The estimator's (wrong) version of ``case``."""
+        n_gen, n_bus = len(case.generators), case.n_bus
+        h = case.machines.h_s * (1.0 + rng.uniform(-self.h_rel, self.h_rel, n_gen))
+        xd = case.machines.xd_prime_pu * (1.0 + rng.uniform(-self.xd_prime_rel, self.xd_prime_rel, n_gen))
+        load = 1.0 + rng.uniform(-self.load_rel, self.load_rel, n_bus)
+        machines = dataclasses.replace(case.machines, h_s=h, xd_prime_pu=xd)
+        buses = dataclasses.replace(case.buses, pd_mw=case.buses.pd_mw * load, qd_mvar=case.buses.qd_mvar * load)
+        return case.replace(machines=machines, buses=buses)

@@ -1,0 +1,112 @@
+"""`DSEVectorEnv`: N episodes stepped in one batched call (native Gymnasium VectorEnv).
+
+Sub-env i seeded with ``seed + i`` produces bit for bit the episode of a `DSEEnv` seeded
+with ``seed + i``: each slot draws from its own generator, in the same order, and the
+physics is the same batched code. Autoreset follows Gymnasium 1.x's next-step mode: the
+step after a truncation resets that sub-env (its action is ignored, reward 0).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from psdse_gym.dynamics.stages import PHASES
+from psdse_gym.envs.dse_env import action_space_of, observation_space_of, reset_options
+from psdse_gym.envs.engine import EnvConfig, EpisodeEngine
+
+
+class DSEVectorEnv(VectorEnv):
+    """Batched `DSEEnv` (same arguments, plus ``num_envs``); see `DSEEnv` for the spaces."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs: Any):
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if render_mode is not None:
+            raise ValueError("DSEVectorEnv does not render; use DSEEnv(render_mode='rgb_array')")
+        kwargs.pop("max_episode_steps", None)  # the env truncates itself at the episode length
+        self.num_envs = int(num_envs)
+        self.render_mode = None
+        self.config = EnvConfig.build(**kwargs)
+        self.engine = EpisodeEngine(self.config, batch_size=self.num_envs)
+        self.single_observation_space = observation_space_of(self.engine)
+        self.single_action_space = action_space_of(self.engine)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._rngs: list[np.random.Generator] | None = None
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._all = np.arange(self.num_envs)
+
+    @property
+    def model(self):
+        """The batched `SystemModel` (B = num_envs), refreshed in place at every (auto)reset."""
+        return self.engine.model
+
+    @property
+    def np_randoms(self) -> list[np.random.Generator]:
+        """One generator per sub-env."""
+        if self._rngs is None:
+            self._rngs = [seeding.np_random()[0] for _ in range(self.num_envs)]
+        return self._rngs
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        if seed is None:
+            self._rngs = self.np_randoms  # continue each sub-env's stream (fresh if never seeded)
+        else:
+            seeds = [int(seed) + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"{len(seeds)} seeds for {self.num_envs} envs")
+            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        scenarios, scales = reset_options(options, self.num_envs)
+        self.engine.reset(self._all, self._rngs, scenarios, scales)
+        self._autoreset[:] = False
+        return self.engine.observation(), self._reset_infos(self._all)
+
+    def _reset_infos(self, rows: NDArray[np.int64]) -> dict[str, Any]:
+        raw = self.engine.reset_info(rows)
+        infos: dict[str, Any] = {}
+        for key, value in raw.items():
+            full = np.full(self.num_envs, None, dtype=object) if isinstance(value, list) else np.zeros(
+                (self.num_envs, *np.shape(value)[1:]), dtype=np.asarray(value).dtype
+            )
+            for j, r in enumerate(rows):
+                full[r] = value[j]
+            infos[key] = full
+            infos[f"_{key}"] = np.isin(self._all, rows)
+        return infos
+
+    def step(self, actions: NDArray):
+        resetting = np.flatnonzero(self._autoreset)
+        stepping = np.flatnonzero(~self._autoreset)
+        rewards = np.zeros(self.num_envs)
+        truncations = np.zeros(self.num_envs, dtype=bool)
+        infos: dict[str, Any] = {}
+        if stepping.size:
+            a = self.engine.check_actions(actions, self._all, finite=False)  # shape of the whole batch
+            a = self.engine.check_actions(a[stepping], stepping)  # finiteness of the rows scored
+            reward, info = self.engine.score(a, stepping)
+            rewards[stepping] = reward
+            truncations[stepping] = self.engine.advance(stepping)
+            present = np.isin(self._all, stepping)
+            for key, value in info.items():
+                if key == "phase":
+                    full = np.full(self.num_envs, None, dtype=object)
+                    full[stepping] = [PHASES[int(p)] for p in value]
+                else:
+                    full = np.zeros((self.num_envs, *value.shape[1:]), dtype=value.dtype)
+                    full[stepping] = value
+                infos[key] = full
+                infos[f"_{key}"] = present
+        if resetting.size:
+            self.engine.reset(resetting, [self.np_randoms[r] for r in resetting])
+            infos.update(self._reset_infos(resetting))
+        self._autoreset = truncations.copy()
+        observations = self.engine.observation()
+        return observations, rewards, np.zeros(self.num_envs, dtype=bool), truncations, infos
