@@ -1,0 +1,345 @@
+"""Evaluation harness: every estimator on the same seeded episodes, scored the same way.
+
+`evaluate` runs each estimator over ``episodes`` episodes of an env id through the native
+vector env (episode j is seeded ``seed + j``, so every estimator meets the same
+disturbances, noise and priors), and returns per-episode and aggregate metrics: RMSE of
+the rotor angles (rad and deg) and speeds (rad/s), overall and per phase (pre-fault,
+fault, post-fault), NEES (mean, and the share of reports whose episode-averaged NEES lies
+in the 95 % chi-square band), divergence rate and wall time per estimator step.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import io
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+import psdse_gym
+from psdse_gym import metrics
+from psdse_gym.dynamics.stages import PHASES
+
+#: Built-in estimators by CLI name: "module:Class" (resolved lazily) and constructor kwargs.
+ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
+    "ekf": ("baselines.ekf:EKF", {}),
+    "ukf": ("baselines.ukf:UKF", {}),
+    "ukf-symmetric": ("baselines.ukf:UKF", {"sigma_points": "symmetric"}),
+    "ekf-filterpy": ("baselines.filterpy_ref:FilterpyEKF", {}),
+    "ukf-filterpy": ("baselines.filterpy_ref:FilterpyUKF", {}),
+}
+
+EstimatorFactory = Callable[[Any], Any]
+
+
+def estimator_factory(name: str) -> EstimatorFactory:
+    """A ``factory(env) -> estimator`` for a name in `ESTIMATORS`."""
+    if name not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {name!r}; available: {sorted(ESTIMATORS)}")
+    target, kwargs = ESTIMATORS[name]
+    module, cls = target.split(":")
+    klass = getattr(importlib.import_module(module), cls)
+    return lambda env: klass.from_env(env, **kwargs)
+
+
+@dataclass
+class EstimatorResult:
+    """Metrics of one estimator (aggregate) and its per-episode rows."""
+
+    name: str
+    rmse_delta_rad: float
+    rmse_delta_deg: float
+    rmse_omega_rad_s: float
+    rmse_by_phase: dict[str, dict[str, float]]
+    nees_mean: float
+    nees_dof: int
+    nees_in_band_share: float
+    nees_band: tuple[float, float]
+    divergence_rate: float
+    us_per_episode_step: float
+    us_per_batched_call: float
+    episodes: list[dict[str, Any]] = field(default_factory=list)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class EvaluationResult:
+    """Everything `evaluate` measured, with the provenance needed to reproduce it."""
+
+    env_id: str
+    env_kwargs: dict[str, str]
+    episodes: int
+    seed: int
+    estimators: dict[str, EstimatorResult]
+    provenance: dict[str, str]
+    #: Per estimator: estimates, truths ``(E, T, 2n)`` and phases ``(E, T)``, when kept.
+    trajectories: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
+
+    def table(self) -> str:
+        """A plain-text results table."""
+        head = ["estimator", "δ RMSE (deg)", "Δω RMSE (rad/s)", "δ post-fault (deg)", "NEES mean",
+                "NEES in band", "diverged", "µs/step"]
+        rows = []
+        for r in self.estimators.values():
+            post = r.rmse_by_phase.get("post-fault", {}).get("delta_deg", float("nan"))
+            rows.append([
+                r.name, f"{r.rmse_delta_deg:.4f}", f"{r.rmse_omega_rad_s:.5f}", f"{post:.4f}",
+                f"{r.nees_mean:.2f} (dof {r.nees_dof})", f"{100 * r.nees_in_band_share:.0f} %",
+                f"{100 * r.divergence_rate:.0f} %", f"{r.us_per_episode_step:.1f}",
+            ])
+        widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
+        lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
+        lines += ["  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in rows]
+        return "\n".join(lines)
+
+    def to_json(self) -> str:
+        data = asdict(self)
+        data.pop("trajectories")
+        return json.dumps(data, indent=2, default=_json_default)
+
+    def to_csv(self) -> str:
+        """One row per (estimator, episode)."""
+        buffer = io.StringIO()
+        rows = [dict(estimator=name, **row) for name, r in self.estimators.items() for row in r.episodes]
+        if rows:
+            meta = {"env_id": self.env_id, "git_commit": self.provenance.get("git_commit", ""),
+                    "psdse_gym_version": self.provenance.get("psdse_gym_version", "")}
+            fields = list(rows[0]) + list(meta)
+            writer = csv.DictWriter(buffer, fieldnames=fields)
+            writer.writeheader()
+            for row in rows:
+                writer.writerow({**row, **meta})
+        return buffer.getvalue()
+
+    def save(self, directory: str | Path) -> tuple[Path, Path]:
+        """Write ``results.json`` and ``results.csv`` into ``directory``, atomically."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        json_path, csv_path = directory / "results.json", directory / "results.csv"
+        write_atomic(json_path, self.to_json())
+        write_atomic(csv_path, self.to_csv())
+        return json_path, csv_path
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def provenance() -> dict[str, str]:
+    """Versions of the code and libraries behind a result."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        commit += "-dirty" if dirty else ""
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    import filterpy
+    import scipy
+
+    return {
+        "psdse_gym_version": psdse_gym.__version__,
+        "git_commit": commit,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "gymnasium": gym.__version__,
+        "filterpy": getattr(filterpy, "__version__", "unknown"),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def run_episodes(
+    envs: Any, factory: EstimatorFactory, seed: int, progress: Any = None
+) -> dict[str, Any]:
+    """Run one estimator over one batch of episodes of the vector env ``envs``.
+
+    Returns the per-report errors ``(E, T, 2n)``, NEES ``(E, T)`` (NaN without a
+    covariance), phases ``(E, T)`` (indices into `PHASES`), estimates ``(E, T, 2n)``,
+    truths ``(E, T, 2n)`` and the estimator's time.
+    """
+    obs, info = envs.reset(seed=seed)
+    estimator = factory(envs)
+    n_reports = envs.unwrapped.engine.T
+    e = envs.num_envs
+    d = envs.single_action_space.shape[0]
+    errors = np.empty((e, n_reports, d))
+    estimates = np.empty((e, n_reports, d))
+    truths = np.empty((e, n_reports, d))
+    nees = np.full((e, n_reports), np.nan)
+    phases = np.empty((e, n_reports), dtype=np.int64)
+    elapsed = 0.0
+    for k in range(n_reports):
+        start = time.perf_counter()
+        action = estimator.reset(obs, info) if k == 0 else estimator.estimate(obs)
+        elapsed += time.perf_counter() - start
+        action = np.asarray(action, dtype=float).reshape(e, d)
+        cov = getattr(estimator, "covariance", None)
+        obs, _, _, _, step_info = envs.step(action)
+        errors[:, k] = step_info["error"]
+        truths[:, k] = step_info["true_state"]
+        estimates[:, k] = action
+        phases[:, k] = [PHASES.index(p) for p in step_info["phase"]]
+        if cov is not None:
+            nees[:, k] = metrics.nees(step_info["error"], np.asarray(cov).reshape(e, d, d))
+        if progress is not None:
+            progress.update(e)
+    diagnostics = dict(getattr(estimator, "diagnostics", {}) or {})
+    return {
+        "errors": errors, "nees": nees, "phases": phases, "estimates": estimates, "truths": truths,
+        "seconds": elapsed, "calls": n_reports, "episode_steps": n_reports * e, "diagnostics": diagnostics,
+    }
+
+
+def _score(name: str, runs: Sequence[dict[str, Any]], seed: int) -> EstimatorResult:
+    errors = np.concatenate([r["errors"] for r in runs])
+    nees = np.concatenate([r["nees"] for r in runs])
+    phases = np.concatenate([r["phases"] for r in runs])
+    e, t, d = errors.shape
+    n = d // 2
+    delta, omega = metrics.angle_and_speed_rmse(errors)
+    by_phase = {}
+    for p, label in enumerate(PHASES):
+        where = phases == p
+        if where.any():
+            pd, po = metrics.angle_and_speed_rmse(errors, where)
+            by_phase[label] = {"delta_rad": pd, "delta_deg": float(np.rad2deg(pd)), "omega_rad_s": po}
+    lo, hi = metrics.nees_band(d, e)
+    per_report = np.nanmean(nees, axis=0) if np.isfinite(nees).any() else np.full(t, np.nan)
+    in_band = float(np.mean((per_report >= lo) & (per_report <= hi))) if np.isfinite(per_report).any() else float("nan")
+    div = metrics.diverged(errors)
+    seconds = sum(r["seconds"] for r in runs)
+    calls = sum(r["calls"] for r in runs)
+    episode_steps = sum(r["episode_steps"] for r in runs)
+    episodes = []
+    for j in range(e):
+        row_delta, row_omega = metrics.angle_and_speed_rmse(errors[j])
+        row = {
+            "episode": j, "seed": seed + j,
+            "rmse_delta_rad": row_delta, "rmse_delta_deg": float(np.rad2deg(row_delta)), "rmse_omega_rad_s": row_omega,
+            "nees_mean": float(np.nanmean(nees[j])) if np.isfinite(nees[j]).any() else float("nan"),
+            "diverged": bool(div[j]),
+        }
+        for p, label in enumerate(PHASES):
+            where = phases[j] == p
+            if where.any():
+                pd, po = metrics.angle_and_speed_rmse(errors[j], where)
+                row[f"rmse_delta_deg_{label}"] = float(np.rad2deg(pd))
+                row[f"rmse_omega_rad_s_{label}"] = po
+        episodes.append(row)
+    diagnostics: dict[str, Any] = {}
+    for r in runs:
+        for key, value in r["diagnostics"].items():
+            if isinstance(value, (int, float, np.integer, np.floating)):
+                diagnostics[key] = diagnostics.get(key, 0) + value
+    return EstimatorResult(
+        name=name, rmse_delta_rad=delta, rmse_delta_deg=float(np.rad2deg(delta)), rmse_omega_rad_s=omega,
+        rmse_by_phase=by_phase,
+        nees_mean=float(np.nanmean(nees)) if np.isfinite(nees).any() else float("nan"), nees_dof=d,
+        nees_in_band_share=in_band, nees_band=(lo, hi), divergence_rate=float(np.mean(div)),
+        us_per_episode_step=1e6 * seconds / episode_steps if episode_steps else float("nan"),
+        us_per_batched_call=1e6 * seconds / calls if calls else float("nan"),
+        episodes=episodes, diagnostics=diagnostics,
+    )
+
+
+def evaluate(
+    env_id: str,
+    estimators: Sequence[str] | Mapping[str, EstimatorFactory],
+    episodes: int = 20,
+    seed: int = 0,
+    batch_size: int = 64,
+    progress: bool = False,
+    keep_trajectories: bool = False,
+    **env_kwargs: Any,
+) -> EvaluationResult:
+    """Run every estimator on the same ``episodes`` seeded episodes of ``env_id``.
+
+    Parameters
+    ----------
+    env_id
+        A registered id, e.g. ``"psdse_gym/NewEngland39-Paper-v0"``.
+    estimators
+        Names from `ESTIMATORS`, or a mapping ``name -> factory(env)``.
+    episodes, seed
+        Episode j is the vector env's sub-env seeded ``seed + j``.
+    batch_size
+        Episodes run together in one vector env.
+    progress
+        Show a tqdm bar.
+    keep_trajectories
+        Also return estimates and truths (``result.trajectories[name]``) for plotting.
+    **env_kwargs
+        Passed to ``gym.make_vec`` (e.g. ``pmu=``, ``model_error=``).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    factories = (
+        {name: estimator_factory(name) for name in estimators}
+        if not isinstance(estimators, Mapping) else dict(estimators)
+    )
+    batch = min(batch_size, episodes)
+    chunks = [(start, min(batch, episodes - start)) for start in range(0, episodes, batch)]
+    results: dict[str, EstimatorResult] = {}
+    trajectories: dict[str, dict[str, np.ndarray]] = {}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        probe = gym.make(env_id, **env_kwargs)
+        total = len(factories) * episodes * probe.unwrapped.engine.T
+        probe.close()
+        bar = tqdm(total=total, unit="report", desc=env_id.split("/")[-1])
+    for name, factory in factories.items():
+        if bar is not None:
+            bar.set_postfix_str(name)
+        runs = []
+        for start, size in chunks:
+            envs = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point", **env_kwargs)
+            runs.append(run_episodes(envs, factory, seed + start, bar))
+            envs.close()
+        results[name] = _score(name, runs, seed)
+        if keep_trajectories:
+            trajectories[name] = {
+                key: np.concatenate([r[key] for r in runs]) for key in ("estimates", "truths", "phases")
+            }
+    if bar is not None:
+        bar.close()
+    return EvaluationResult(
+        env_id=env_id, env_kwargs={k: repr(v) for k, v in env_kwargs.items()}, episodes=episodes, seed=seed,
+        estimators=results, provenance=provenance(), trajectories=trajectories,
+    )
