@@ -32,11 +32,12 @@ from psdse_gym.errors import CaseError
 PQ, PV, REF, ISOLATED = 1, 2, 3, 4
 
 
-def _float_array(name: str, values: ArrayLike) -> NDArray[np.float64]:
+def _float_array(name: str, values: ArrayLike, allow_inf: bool = False) -> NDArray[np.float64]:
     array = np.array(values, dtype=np.float64, copy=True).reshape(-1)
-    if not np.all(np.isfinite(array)):
-        bad = np.flatnonzero(~np.isfinite(array))
-        raise CaseError(f"{name} has non-finite values at rows {bad.tolist()}")
+    ok = ~np.isnan(array) if allow_inf else np.isfinite(array)
+    if not np.all(ok):
+        bad = np.flatnonzero(~ok)
+        raise CaseError(f"{name} has {'NaN' if allow_inf else 'non-finite'} values at rows {bad.tolist()}")
     array.flags.writeable = False
     return array
 
@@ -101,7 +102,9 @@ class Generators:
             elif f.name == "in_service":
                 value = _bool_array(value)
             else:
-                value = _float_array(f"gen.{f.name}", value)
+                # MATPOWER files may write Inf for unbounded limits.
+                limit = f.name in ("qmax_mvar", "qmin_mvar", "pmax_mw")
+                value = _float_array(f"gen.{f.name}", value, allow_inf=limit)
             object.__setattr__(self, f.name, value)
 
     def __len__(self) -> int:

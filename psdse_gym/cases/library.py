@@ -173,11 +173,12 @@ def default_machines(generators: Generators, base_mva: float, f_hz: float = 60.0
     speed on its own rating S_r, then converted to the system base:
     ``H_sys = H S_r / S_base``, ``x'_d,sys = x'_d S_base / S_r``,
     ``D_sys = D S_r / S_base / omega_s`` (per rad/s). The rating is
-    ``S_r = max(Pmax, |Pg + j Qg|)`` where that is positive, else MATPOWER's ``mbase``
+    ``S_r = max(Pmax, |Pg + j Qg|)`` (a non-finite Pmax counts as 0) where that is positive, else MATPOWER's ``mbase``
     (MATPOWER cases mostly leave ``mbase`` at 100 for every unit, so it says little).
     """
     s_gen = np.hypot(generators.pg_mw, generators.qg_mvar)
-    rating = np.maximum(generators.pmax_mw, s_gen)
+    pmax = np.where(np.isfinite(generators.pmax_mw), generators.pmax_mw, 0.0)  # Inf: no rating given
+    rating = np.maximum(pmax, s_gen)
     rating = np.where(rating > 0, rating, generators.mbase_mva)
     rating = np.where(rating > 0, rating, base_mva)
     scale = rating / base_mva

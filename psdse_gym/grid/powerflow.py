@@ -27,6 +27,10 @@ from psdse_gym.errors import PowerFlowError
 from psdse_gym.grid.ybus import build_ybus
 
 
+#: Stand-in for an infinite generator Q limit when sharing a bus's Q among its units.
+UNBOUNDED_Q_MVAR = 1e6
+
+
 @dataclass(frozen=True, eq=False)
 class PowerFlowResult:
     """Solved operating point (system base, bus-table / generator-table order).
@@ -226,8 +230,9 @@ def _generator_outputs(
 
     controlled = np.isin(pos, np.concatenate([[slack], pv])) & on
     q_bus = s_inj.imag[pos]
-    qmin = np.where(controlled, gens.qmin_mvar / case.base_mva, 0.0)
-    qmax = np.where(controlled, gens.qmax_mvar / case.base_mva, 0.0)
+    # Infinite limits (allowed in MATPOWER files) become a large finite range for the sharing.
+    qmin = np.where(controlled, np.clip(gens.qmin_mvar, -UNBOUNDED_Q_MVAR, UNBOUNDED_Q_MVAR) / case.base_mva, 0.0)
+    qmax = np.where(controlled, np.clip(gens.qmax_mvar, -UNBOUNDED_Q_MVAR, UNBOUNDED_Q_MVAR) / case.base_mva, 0.0)
     n_units = np.bincount(pos, weights=controlled.astype(float), minlength=case.n_bus)[pos]
     qmin_bus = np.bincount(pos, weights=qmin, minlength=case.n_bus)[pos]
     range_bus = np.bincount(pos, weights=qmax - qmin, minlength=case.n_bus)[pos]

@@ -98,3 +98,19 @@ def test_empty_table_is_named():
 def test_missing_file_is_named(tmp_path):
     with pytest.raises(CaseError, match=r"case file .*nothere\.m' does not exist"):
         load_case(tmp_path / "nothere.m")
+
+
+def test_infinite_generator_limits_load_and_solve(tmp_path, pypower_case, write_matpower):
+    """MATPOWER files may write Inf for unbounded Q and P limits; NaN stays an error."""
+    from psdse_gym.grid import solve_power_flow
+
+    ppc = pypower_case("case14")
+    ppc["gen"][:, 3] = np.inf  # Qmax
+    ppc["gen"][:, 8] = np.inf  # Pmax
+    case = load_case(write_matpower(ppc, tmp_path / "inf14.m"))
+    assert np.all(np.isinf(case.generators.qmax_mvar))
+    assert solve_power_flow(case).converged
+    assert np.all(np.isfinite(case.machines.h_s))
+    ppc["gen"][0, 3] = np.nan
+    with pytest.raises(CaseError, match="gen.qmax_mvar has NaN"):
+        load_case(write_matpower(ppc, tmp_path / "nan14.m"))
