@@ -1,0 +1,379 @@
+"""The `Estimator` protocol every agent follows, and the shared Kalman-filter plumbing.
+
+An estimator is built from the env's `SystemModel` (``Estimator.from_env(env)`` reads
+``env.unwrapped.model``), started with ``reset(obs, info)`` on the first report of an
+episode, and fed every later report with ``estimate(obs)``; both return the action, the
+estimate ``[delta (rad), omega (rad/s)]`` of the state at the report just observed.
+
+Batching. Everything runs over the leading episode axis of the model (B = the vector
+env's ``num_envs``). A single env's observation (``z`` of shape ``(m,)``) is a batch of one
+and gets an unbatched action ``(2n,)`` back (the model then has B = 1).
+
+Timing. ``estimate`` predicts each episode over one report interval with the network
+stage of the *previous* report (the interval between two reports belongs to the earlier
+one: an event at a report time takes effect at that report), then updates with the new
+report, whose stage selects h. A row whose report has ``t == 0`` is a new episode (the
+vector env's autoreset): it is re-initialized from the model's prior instead of predicted.
+
+The model is live: the env rewrites its per-episode rows at every reset, so estimators
+read ``model.prior_mean``, ``model.process_noise_cov``, ... when they need them and never
+copy them at construction.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from psdse_gym.errors import PsdseError
+
+#: Reports with a time stamp at or below this (s) start a new episode.
+RESTART_TIME_S = 1e-9
+
+
+class EstimatorError(PsdseError):
+    """An estimator was given data of the wrong shape, or used out of order."""
+
+
+class ModelLike(Protocol):
+    """What the baselines use of a `psdse_gym.model.SystemModel` (fakes in tests match it)."""
+
+    n_states: int
+    n_channels: int
+    batch_size: int
+    prior_mean: NDArray[np.float64]
+    prior_cov: NDArray[np.float64]
+    process_noise_cov: NDArray[np.float64]
+    measurement_noise_var: NDArray[np.float64]
+
+    def f(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]: ...
+    def f_jacobian(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+    def h(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]: ...
+    def h_jacobian(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]: ...
+    def residual_x(self, a: NDArray, b: NDArray) -> NDArray[np.float64]: ...
+    def residual_z(self, a: NDArray, b: NDArray) -> NDArray[np.float64]: ...
+
+
+@dataclass(frozen=True, eq=False)
+class Report:
+    """One observation, as a batch.
+
+    Attributes
+    ----------
+    z
+        Measurements ``(B, m)`` (physical units; 0 where dropped).
+    mask
+        Channels that arrived and exist in this stage, ``(B, m)`` bool.
+    stage
+        Telemetered network stage ``(B,)``.
+    t_s
+        Report time ``(B,)``, s.
+    batched
+        Whether the observation had the leading episode axis.
+    """
+
+    z: NDArray[np.float64]
+    mask: NDArray[np.bool_]
+    stage: NDArray[np.int64]
+    t_s: NDArray[np.float64]
+    batched: bool
+
+
+def read_observation(obs: dict[str, Any], batch_size: int, n_channels: int) -> Report:
+    """Turn an env observation (single or vector) into a `Report` of ``batch_size`` rows."""
+    try:
+        z, mask, stage, t = obs["z"], obs["mask"], obs["stage"], obs["t"]
+    except (KeyError, TypeError, IndexError):
+        raise EstimatorError(f"observation must be a dict with keys z, mask, stage, t; got {obs!r:.200}") from None
+    z = np.asarray(z, dtype=np.float64)
+    mask = np.asarray(mask).astype(bool)
+    batched = z.ndim == 2
+    if not batched:  # a single env: a batch of one
+        z, mask = z[None], mask[None]
+    if z.shape != (batch_size, n_channels) or mask.shape != z.shape:
+        raise EstimatorError(
+            f"observation z {np.shape(obs['z'])} / mask {np.shape(obs['mask'])} do not match the model's "
+            f"{batch_size} episodes x {n_channels} channels"
+        )
+    stage = np.asarray(stage, dtype=np.int64).reshape(-1)
+    t_s = np.asarray(t, dtype=np.float64).reshape(-1)
+    if stage.shape != (batch_size,) or t_s.shape != (batch_size,):
+        raise EstimatorError(
+            f"observation stage {np.shape(obs['stage'])} / t {np.shape(obs['t'])} do not match {batch_size} episodes"
+        )
+    return Report(z=z, mask=mask, stage=stage, t_s=t_s, batched=batched)
+
+
+def new_diagnostics() -> dict[str, int]:
+    """Counters every estimator keeps (reset by ``reset``).
+
+    ``steps``: reports processed; ``restarts``: rows re-initialized inside ``estimate``
+    (t = 0); ``skipped_updates``: row updates with no delivered channel (the prediction is
+    the estimate); ``pd_recoveries``: covariances repaired because Cholesky failed.
+    """
+    return {"steps": 0, "restarts": 0, "skipped_updates": 0, "pd_recoveries": 0}
+
+
+class Estimator(abc.ABC):
+    """An estimation agent over a batch of episodes; see the module docstring.
+
+    Subclasses implement `_initialize`, `_predict`, `_update` and `_state`; the public
+    methods `reset` and `estimate` sequence them.
+
+    Attributes
+    ----------
+    model
+        The (live) `SystemModel` the estimator was built from.
+    diagnostics
+        Counters, see `new_diagnostics`.
+    """
+
+    def __init__(self, model: ModelLike):
+        self.model = model
+        self.diagnostics = new_diagnostics()
+        self._stage: NDArray[np.int64] | None = None
+        self._batched = True
+
+    @classmethod
+    def from_env(cls, env: Any, **kwargs: Any) -> Estimator:
+        """Build from a Gymnasium env or vector env: uses ``env.unwrapped.model``."""
+        return cls(env.unwrapped.model, **kwargs)
+
+    # ------------------------------------------------------------ public API
+    def reset(self, obs: dict[str, Any], info: dict[str, Any] | None = None) -> NDArray[np.float64]:
+        """Start every episode from the model's prior and update with report 0.
+
+        Parameters
+        ----------
+        obs
+            The observation ``reset()`` returned (single or vector env).
+        info
+            The reset info; accepted for the protocol (its ``prior_mean``/``prior_cov`` are
+            the model's, which is what is used).
+
+        Returns
+        -------
+        NDArray
+            Estimate of the state at report 0, ``(2n,)`` or ``(B, 2n)``.
+        """
+        report = self._read(obs)
+        self.diagnostics = new_diagnostics()
+        self._initialize(np.ones(self.model.batch_size, dtype=bool))
+        self._update(report)
+        return self._finish(report)
+
+    def estimate(self, obs: dict[str, Any]) -> NDArray[np.float64]:
+        """Predict to the new report and update with it; returns the estimate (as `reset`)."""
+        if self._stage is None:
+            raise EstimatorError("estimate() called before reset()")
+        report = self._read(obs)
+        restart = report.t_s <= RESTART_TIME_S
+        if restart.any():
+            self._initialize(restart)
+            self.diagnostics["restarts"] += int(restart.sum())
+        self._predict(self._stage, restart)
+        self._update(report)
+        return self._finish(report)
+
+    @property
+    def covariance(self) -> NDArray[np.float64] | None:
+        """Error covariance of the current estimate, ``(2n, 2n)`` or ``(B, 2n, 2n)`` (None if none)."""
+        p = self._cov()
+        if p is None or self._batched:
+            return p
+        return p[0]
+
+    # ------------------------------------------------------------ subclass hooks
+    @abc.abstractmethod
+    def _initialize(self, rows: NDArray[np.bool_]) -> None:
+        """Set the estimate of ``rows (B,)`` to the prior (both the posterior and the prior)."""
+
+    @abc.abstractmethod
+    def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
+        """Advance every row not in ``restart`` one report with the network of ``stage``."""
+
+    @abc.abstractmethod
+    def _update(self, report: Report) -> None:
+        """Correct the prediction with the delivered channels of ``report``."""
+
+    @abc.abstractmethod
+    def _state(self) -> NDArray[np.float64]:
+        """Current estimate ``(B, 2n)``."""
+
+    def _cov(self) -> NDArray[np.float64] | None:
+        return None
+
+    # ------------------------------------------------------------ helpers
+    def _read(self, obs: dict[str, Any]) -> Report:
+        report = read_observation(obs, self.model.batch_size, self.model.n_channels)
+        self._batched = report.batched
+        return report
+
+    def _finish(self, report: Report) -> NDArray[np.float64]:
+        self._stage = report.stage.copy()
+        self.diagnostics["steps"] += 1
+        self.diagnostics["skipped_updates"] += int(np.sum(~report.mask.any(axis=1)))
+        x = self._state().copy()
+        return x if report.batched else x[0]
+
+
+def _batch_matrix(value: NDArray | None, batch: int, size: int, name: str) -> NDArray[np.float64] | None:
+    """A ``(size, size)`` or ``(batch, size, size)`` override as ``(batch, size, size)``, or None."""
+    if value is None:
+        return None
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (size, size):
+        a = np.broadcast_to(a, (batch, size, size))
+    if a.shape != (batch, size, size):
+        raise EstimatorError(f"{name} must have shape ({size}, {size}) or ({batch}, {size}, {size}), got {a.shape}")
+    return np.array(a)
+
+
+def _variances(value: NDArray | None, size: int) -> NDArray[np.float64] | None:
+    """An R override, ``(m,)`` variances or a diagonal ``(m, m)`` matrix, as ``(m,)`` variances."""
+    if value is None:
+        return None
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (size, size):
+        if np.any(a - np.diag(np.diag(a))):
+            raise EstimatorError(
+                "measurement_noise_cov must be diagonal (PMU channel errors are independent); "
+                "pass the (m,) variances or a diagonal (m, m) matrix"
+            )
+        a = np.diag(a)
+    if a.shape != (size,) or not np.all(a > 0):
+        raise EstimatorError(f"measurement_noise_cov must be {size} positive variances or a diagonal matrix, got {a.shape}")
+    return a.copy()
+
+
+class NoiseSettings:
+    """Q, R and the initial covariance of a Gaussian filter: the model's unless overridden.
+
+    Parameters
+    ----------
+    model
+        The `SystemModel` (or anything `ModelLike`); its values are read at every use.
+    process_noise_cov
+        Q per report, ``(2n, 2n)`` or ``(B, 2n, 2n)`` (rad^2, (rad/s)^2). Default: the model's
+        (the truth's per-report speed kick, plus a tiny floor on every state).
+    measurement_noise_cov
+        R, ``(m,)`` variances or a diagonal ``(m, m)`` matrix (physical units squared).
+        Default: the model's, i.e. the env's PMU sigmas squared.
+    initial_cov
+        Covariance of the initial estimate, ``(2n, 2n)`` or ``(B, 2n, 2n)``. Default: the
+        model's ``prior_cov``, the covariance of the env's ``prior_mean`` about the truth.
+    """
+
+    def __init__(
+        self,
+        model: ModelLike,
+        process_noise_cov: NDArray | None = None,
+        measurement_noise_cov: NDArray | None = None,
+        initial_cov: NDArray | None = None,
+    ):
+        b, n, m = model.batch_size, model.n_states, model.n_channels
+        self.model = model
+        self._q = _batch_matrix(process_noise_cov, b, n, "process_noise_cov")
+        self._r = _variances(measurement_noise_cov, m)
+        self._p0 = _batch_matrix(initial_cov, b, n, "initial_cov")
+
+    @property
+    def Q(self) -> NDArray[np.float64]:
+        """Process noise covariance per report, ``(B, 2n, 2n)``."""
+        return self.model.process_noise_cov if self._q is None else self._q
+
+    @property
+    def r_var(self) -> NDArray[np.float64]:
+        """Diagonal of R, ``(m,)``."""
+        return self.model.measurement_noise_var if self._r is None else self._r
+
+    @property
+    def initial_cov(self) -> NDArray[np.float64]:
+        """Covariance each episode starts from, ``(B, 2n, 2n)``."""
+        return self.model.prior_cov if self._p0 is None else self._p0
+
+
+class KalmanEstimator(Estimator):
+    """Shared state and noise settings of the Gaussian filters (EKF, UKF).
+
+    Parameters
+    ----------
+    model
+        The `SystemModel` (or anything `ModelLike`).
+    process_noise_cov, measurement_noise_cov, initial_cov
+        Overrides of Q, R and the initial covariance; see `NoiseSettings`.
+
+    Attributes
+    ----------
+    x, P
+        Estimate ``(B, 2n)`` and its covariance ``(B, 2n, 2n)`` after the last report.
+    x_prior, P_prior
+        The prediction for the last report (before its update).
+    x_post, P_post
+        Copies of ``x`` and ``P`` after the last update.
+    K, y
+        Gain ``(B, 2n, m)`` and residual ``(B, m)`` of the last update (zero in the columns /
+        entries of channels that did not arrive).
+    noise
+        The `NoiseSettings`; ``Q``, ``R``, ``r_var`` and ``initial_cov`` read through it.
+    """
+
+    def __init__(
+        self,
+        model: ModelLike,
+        *,
+        process_noise_cov: NDArray | None = None,
+        measurement_noise_cov: NDArray | None = None,
+        initial_cov: NDArray | None = None,
+    ):
+        super().__init__(model)
+        b, n, m = model.batch_size, model.n_states, model.n_channels
+        self.noise = NoiseSettings(model, process_noise_cov, measurement_noise_cov, initial_cov)
+        self.x = np.zeros((b, n))
+        self.P = np.tile(np.eye(n), (b, 1, 1))
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.K = np.zeros((b, n, m))
+        self.y = np.zeros((b, m))
+
+    @property
+    def Q(self) -> NDArray[np.float64]:
+        """Process noise covariance per report, ``(B, 2n, 2n)``."""
+        return self.noise.Q
+
+    @property
+    def R(self) -> NDArray[np.float64]:
+        """Measurement noise covariance, ``(m, m)`` diagonal."""
+        return np.diag(self.noise.r_var)
+
+    @property
+    def r_var(self) -> NDArray[np.float64]:
+        """Diagonal of R, ``(m,)``."""
+        return self.noise.r_var
+
+    @property
+    def initial_cov(self) -> NDArray[np.float64]:
+        """Covariance each episode starts from, ``(B, 2n, 2n)``."""
+        return self.noise.initial_cov
+
+    def _initialize(self, rows: NDArray[np.bool_]) -> None:
+        self.x[rows] = self.model.prior_mean[rows]
+        self.P[rows] = self.initial_cov[rows]
+        self.x_prior[rows] = self.x[rows]
+        self.P_prior[rows] = self.P[rows]
+
+    def _keep_restarted(self, restart: NDArray[np.bool_]) -> None:
+        """After a batched predict: rows starting a new episode keep their prior unpredicted."""
+        if restart.any():
+            self.x_prior[restart] = self.x[restart]
+            self.P_prior[restart] = self.P[restart]
+
+    def _state(self) -> NDArray[np.float64]:
+        return self.x
+
+    def _cov(self) -> NDArray[np.float64]:
+        return self.P
