@@ -137,13 +137,13 @@ class RK4Integrator:
 
     def _step_across_events(self, t: float, t_next: float, inside: NDArray[np.bool_]) -> None:
         sys = self.system
-        plain = np.flatnonzero(~inside)
-        if plain.size:
-            self.x[plain] = rk4_step(
-                self.x[plain], self.dt_s, self._y[plain],
-                sys.e_mag_pu[plain], sys.p_mech_pu[plain], sys.m[plain], sys.d_pu[plain],
-            )
         idx = np.flatnonzero(inside)
+        x_start = self.x[idx]
+        # The whole batch takes the plain step (cheaper than gathering the scenarios without an
+        # event: rows are independent, so theirs are the same numbers); the few with an event
+        # inside the step are then redone from their start, in sub-steps that stop at each event.
+        self.x = rk4_step(self.x, self.dt_s, self._y, sys.e_mag_pu, sys.p_mech_pu, sys.m, sys.d_pu)
+        self.x[idx] = x_start
         t_here = np.full(idx.size, t)
         stage = self._stage[idx].copy()
         while idx.size:

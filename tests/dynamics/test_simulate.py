@@ -43,6 +43,16 @@ CONVERGENCE_RATIO_BOUNDS = (14.0, 18.0)
 ENERGY_RTOL = 1e-9
 #: An off-grid event misplaced onto the grid moves the trajectory by far more than the tolerance.
 MISPLACED_EVENT_MIN_DIFF = 1e-4
+#: Times on the output grid are k dt computed without accumulation (s).
+GRID_TIME_ATOL_S = 1e-12
+#: Equilibrium before the fault (rad/s) and the power-flow tolerance for t = 0 voltages (pu).
+EQUILIBRIUM_ATOL = 1e-9
+POWER_FLOW_ATOL_PU = 1e-8
+#: The implicit path (Radau, analytic Jacobian) at a moderate tolerance, and its agreement.
+RADAU_TOL = 1e-9
+RADAU_ATOL = 1e-6
+#: Margin by which a check must exceed its tolerance to count as non-trivial.
+NONTRIVIAL_FACTOR = 1e3
 #: Step large enough that explicit RK4 diverges on the damping terms of wscc9 (|h D/M| >> 2.8).
 DIVERGING_DT_S = 50.0
 
@@ -78,12 +88,12 @@ def test_rk4_at_default_step_matches_solve_ivp_on_paper_scenarios(paper_runs, na
     rk4, ref = paper_runs[name]
     assert rk4.method == "rk4" and ref.method == REFERENCE_METHOD
     np.testing.assert_array_equal(rk4.t_s, ref.t_s)
-    assert rk4.t_s[-1] == pytest.approx(10.0, abs=1e-12)
+    assert rk4.t_s[-1] == pytest.approx(10.0, abs=GRID_TIME_ATOL_S)
     np.testing.assert_allclose(rk4.delta_rad, ref.delta_rad, rtol=0, atol=RK4_VS_REFERENCE_ATOL)
     np.testing.assert_allclose(rk4.omega_rad_s, ref.omega_rad_s, rtol=0, atol=RK4_VS_REFERENCE_ATOL)
     np.testing.assert_array_equal(rk4.stage, ref.stage)
     # The fault really disturbs the system: the check above is not trivially met.
-    assert np.abs(rk4.omega_rad_s).max() > 1e3 * RK4_VS_REFERENCE_ATOL
+    assert np.abs(rk4.omega_rad_s).max() > NONTRIVIAL_FACTOR * RK4_VS_REFERENCE_ATOL
 
 
 @pytest.mark.parametrize("name", sorted(PAPER))
@@ -110,17 +120,17 @@ def test_rk4_error_shrinks_sixteenfold_when_the_step_halves(name):
         errors.append(max(_max_error(traj, ref)))
     ratio = errors[0] / errors[1]
     assert CONVERGENCE_RATIO_BOUNDS[0] <= ratio <= CONVERGENCE_RATIO_BOUNDS[1], (errors, ratio)
-    assert errors[1] > 1e3 * REFERENCE_TOL  # well above the reference's own error
+    assert errors[1] > NONTRIVIAL_FACTOR * REFERENCE_TOL  # well above the reference's own error
 
 
 def test_implicit_solve_ivp_path_with_analytic_jacobian_agrees():
     case = load_case("wscc9")
     pf = solve_power_flow(case)
     kwargs = dict(power_flow=pf, record_every=32)
-    radau = simulate(case, PAPER["wscc9"], 2.0, method="Radau", rtol=1e-9, atol=1e-9, **kwargs)
+    radau = simulate(case, PAPER["wscc9"], 2.0, method="Radau", rtol=RADAU_TOL, atol=RADAU_TOL, **kwargs)
     ref = simulate(case, PAPER["wscc9"], 2.0, method=REFERENCE_METHOD, rtol=REFERENCE_TOL, atol=REFERENCE_TOL, **kwargs)
-    np.testing.assert_allclose(radau.delta_rad, ref.delta_rad, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(radau.omega_rad_s, ref.omega_rad_s, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(radau.delta_rad, ref.delta_rad, rtol=0, atol=RADAU_ATOL)
+    np.testing.assert_allclose(radau.omega_rad_s, ref.omega_rad_s, rtol=0, atol=RADAU_ATOL)
 
 
 # ---------------------------------------------------------------- events
@@ -163,14 +173,14 @@ def test_recorded_stage_switches_exactly_at_event_times():
     case = load_case("wscc9")
     traj = simulate(case, PAPER["wscc9"], 2.0)
     k_fault, k_clear = 1920, 1920 + 64  # 1 s and 1 s + 2 cycles at 1920 steps/s
-    np.testing.assert_allclose(traj.t_s[[k_fault, k_clear]], [1.0, 1.0 + 2 / 60], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(traj.t_s[[k_fault, k_clear]], [1.0, 1.0 + 2 / 60], rtol=0, atol=GRID_TIME_ATOL_S)
     assert traj.stage[k_fault - 1] == 0 and traj.stage[k_fault] == 1  # right-continuous
     assert traj.stage[k_clear - 1] == 1 and traj.stage[k_clear] == 2
     np.testing.assert_array_equal(np.unique(traj.stage), [0, 1, 2])
     np.testing.assert_array_equal(np.flatnonzero(np.diff(traj.stage)) + 1, [k_fault, k_clear])
     np.testing.assert_array_equal(traj.phase[[0, k_fault, k_clear]], [0, 1, 2])
     # Nothing moves before the fault: the pre-fault state is an equilibrium.
-    np.testing.assert_allclose(traj.omega_rad_s[:k_fault], 0.0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.omega_rad_s[:k_fault], 0.0, rtol=0, atol=EQUILIBRIUM_ATOL)
 
 
 def test_integrator_tracks_grid_time_and_stage():
@@ -193,7 +203,7 @@ def test_bus_voltages_follow_the_stage():
     pf = solve_power_flow(case)
     traj = simulate(case, PAPER["wscc9"], 1.5, power_flow=pf, record_every=16, bus_voltages=True)
     assert traj.v_bus_pu.shape == (len(traj.t_s), case.n_bus)
-    np.testing.assert_allclose(traj.v_bus_pu[0], pf.v, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(traj.v_bus_pu[0], pf.v, rtol=0, atol=POWER_FLOW_ATOL_PU)
     fault_rows = traj.stage == 1
     assert fault_rows.any()
     np.testing.assert_array_equal(traj.v_bus_pu[fault_rows, case.bus_index(8)[0]], 0.0)  # bolted fault
@@ -252,7 +262,8 @@ def _transient_energy(system, stage: int, delta: np.ndarray, omega: np.ndarray) 
     b = system.y_red[0, stage].imag
     i, j = np.triu_indices(len(e), 1)
     kinetic = 0.5 * np.sum(m * omega**2, axis=-1)
-    potential = -np.sum(p_m * delta, axis=-1) - np.sum(e[i] * e[j] * b[i, j] * np.cos(delta[:, i] - delta[:, j]), axis=-1)
+    coupling = np.sum(e[i] * e[j] * b[i, j] * np.cos(delta[:, i] - delta[:, j]), axis=-1)
+    potential = -np.sum(p_m * delta, axis=-1) - coupling
     return kinetic + potential
 
 
@@ -270,13 +281,13 @@ def _post_fault_energy(damped: bool):
 
 def test_transient_energy_is_conserved_without_losses_or_damping():
     energy, scale = _post_fault_energy(damped=False)
-    assert scale > 1e-3  # the fault put real energy into the swings
+    assert scale > NONTRIVIAL_FACTOR * ENERGY_RTOL  # the fault put real energy into the swings
     np.testing.assert_allclose(energy, energy[0], rtol=0, atol=ENERGY_RTOL * scale)
 
 
 def test_transient_energy_decreases_with_damping():
     energy, scale = _post_fault_energy(damped=True)
-    assert energy[-1] < energy[0] - 1e3 * ENERGY_RTOL * scale
+    assert energy[-1] < energy[0] - NONTRIVIAL_FACTOR * ENERGY_RTOL * scale
     assert np.all(np.diff(energy) <= ENERGY_RTOL * scale)  # dW/dt = -sum D w^2 <= 0
 
 

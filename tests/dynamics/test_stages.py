@@ -117,7 +117,8 @@ def test_parallel_circuit_index():
     ],
 )
 def test_trip_that_islands_a_machine_is_a_scenario_error(name, line, buses, machines):
-    with pytest.raises(ScenarioError, match=rf"tripping line {line[0]}-{line[1]} .*buses {buses}.*machines at bus {machines}"):
+    message = rf"tripping line {line[0]}-{line[1]} .*buses {buses}.*machines at bus {machines}"
+    with pytest.raises(ScenarioError, match=message):
         _schedule(load_case(name), Scenario([BusFault(line[0], 1.0), FaultClear(1.05), LineTrip(*line, 1.05)]))
 
 

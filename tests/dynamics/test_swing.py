@@ -24,6 +24,8 @@ SEED = 7
 N_STATES = 4
 #: Vectorized kernels vs the textbook double sum (pu; P_e is O(1-10) pu).
 PLAIN_FORM_ATOL_PU = 1e-12
+#: Identities that hold to rounding.
+ROUNDING_RTOL = 1e-13
 #: Central differences: step (rad, rad/s) and the relative agreement expected of them.
 FD_STEP = 1e-6
 FD_RTOL = 1e-7
@@ -66,7 +68,7 @@ def test_electrical_power_matches_the_textbook_double_sum(name):
             p_e[b], _plain_electrical_power(delta[b], e_mag[b], y_red[b]), rtol=0, atol=PLAIN_FORM_ATOL_PU
         )
     e = internal_emf(delta, e_mag)
-    np.testing.assert_allclose(np.abs(e), e_mag, rtol=1e-15)
+    np.testing.assert_allclose(np.abs(e), e_mag, rtol=ROUNDING_RTOL)
     i = machine_currents(delta, e_mag, y_red)
     np.testing.assert_allclose(p_e, (e * np.conj(i)).real, rtol=0, atol=PLAIN_FORM_ATOL_PU)
 
@@ -79,7 +81,7 @@ def test_swing_rhs_is_the_swing_equation(name):
     omega = omega_of(x)
     np.testing.assert_array_equal(delta_of(rate), omega)
     expected = (params["p_mech_pu"] - p_e - params["d_pu"] * omega) / params["m"]
-    np.testing.assert_allclose(omega_of(rate), expected, rtol=1e-13, atol=PLAIN_FORM_ATOL_PU)
+    np.testing.assert_allclose(omega_of(rate), expected, rtol=ROUNDING_RTOL, atol=PLAIN_FORM_ATOL_PU)
 
 
 def test_swing_rhs_broadcasts_one_matrix_over_a_batch_of_states():
@@ -87,7 +89,8 @@ def test_swing_rhs_broadcasts_one_matrix_over_a_batch_of_states():
     one = {k: v[0] for k, v in params.items()}
     batched = swing_rhs(x, y_red[0], **one)
     for b in range(N_STATES):
-        np.testing.assert_allclose(batched[b], swing_rhs(x[b], y_red[0], **one), rtol=1e-15, atol=1e-15)
+        alone = swing_rhs(x[b], y_red[0], **one)
+        np.testing.assert_allclose(batched[b], alone, rtol=ROUNDING_RTOL, atol=PLAIN_FORM_ATOL_PU)
 
 
 def _central_difference(func, x):

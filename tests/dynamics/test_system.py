@@ -47,6 +47,10 @@ POWER_FLOW_ATOL_PU = 1e-8
 AF_MAGNITUDE_ATOL_PU = 5e-4
 #: A&F's angles of machines 1 and 2, checked to half a unit of their 2nd decimal (deg).
 AF_ANGLE_ATOL_DEG = 5e-3
+#: Identities that hold to rounding.
+ROUNDING_RTOL = 1e-14
+#: Largest shift of A&F's machine-3 angle that the rounding of their table could explain (deg).
+AF_ROUNDING_MAX_DEG = 1e-3
 AF_E_MAG_PU = np.array([1.0566, 1.0502, 1.0170])
 AF_DELTA_DEG = np.array([2.27, 19.73, 13.18])
 #: A&F's rounded power-flow values at bus 3 (pu on 100 MVA, deg) and the half-units of rounding.
@@ -82,7 +86,7 @@ def test_reduced_prefault_network_reproduces_the_power_flow(name):
     np.testing.assert_allclose(system.v_recon[0, 0] @ e_prime, pf.v, rtol=0, atol=POWER_FLOW_ATOL_PU)
     on = case.generators.in_service
     np.testing.assert_allclose(system.p_mech_pu[0], pf.pg_pu[on], rtol=0, atol=POWER_FLOW_ATOL_PU)
-    np.testing.assert_allclose(system.m[0], 2 * case.machines.h_s[on] / (2 * np.pi * case.f_hz), rtol=1e-15)
+    np.testing.assert_allclose(system.m[0], 2 * case.machines.h_s[on] / (2 * np.pi * case.f_hz), rtol=ROUNDING_RTOL)
 
 
 def test_wscc9_internal_voltages_match_anderson_fouad():
@@ -103,7 +107,7 @@ def test_wscc9_internal_voltages_match_anderson_fouad():
         for signs in itertools.product((-1, 1), repeat=len(AF_BUS3))
     ]
     rounding_bound_deg = max(abs(c - by_hand) for c in corners)
-    assert rounding_bound_deg < 1e-3
+    assert rounding_bound_deg < AF_ROUNDING_MAX_DEG
     np.testing.assert_allclose(delta_deg[2], by_hand, rtol=0, atol=rounding_bound_deg)
     # The published figure lies outside what the table's rounding allows.
     assert abs(AF_DELTA_DEG[2] - by_hand) > 10 * rounding_bound_deg

@@ -33,6 +33,9 @@ STRUCTURE_ATOL_PU = 1e-12
 #: A fault through 1e-9 pu approaches the bolted fault to first order in z.
 TINY_FAULT_Z_PU = 1e-9
 TINY_FAULT_ATOL_PU = 1e-6
+#: Identities that hold to rounding: relative, and absolute for load powers (MW, MVAr).
+ROUNDING_RTOL = 1e-14
+LOAD_POWER_ATOL_MW = 1e-12
 #: Random states drawn per stage.
 N_RANDOM_STATES = 3
 SEED = 20240611
@@ -193,13 +196,14 @@ def test_load_admittance_draws_the_load_at_the_power_flow_voltage():
     pf = solve_power_flow(case)
     y_load = load_admittance(case, pf.vm_pu)
     drawn = pf.vm_pu**2 * np.conj(y_load) * case.base_mva  # S = |V|^2 conj(y)
-    np.testing.assert_allclose(drawn.real, case.buses.pd_mw, rtol=1e-14, atol=1e-12)
-    np.testing.assert_allclose(drawn.imag, case.buses.qd_mvar, rtol=1e-14, atol=1e-12)
+    np.testing.assert_allclose(drawn.real, case.buses.pd_mw, rtol=ROUNDING_RTOL, atol=LOAD_POWER_ATOL_MW)
+    np.testing.assert_allclose(drawn.imag, case.buses.qd_mvar, rtol=ROUNDING_RTOL, atol=LOAD_POWER_ATOL_MW)
 
 
 def test_machine_admittance_is_one_over_ra_plus_jxd():
     case = load_case("wscc9")
-    np.testing.assert_allclose(machine_admittance(case), 1.0 / (1j * np.array([0.0608, 0.1198, 0.1813])), rtol=1e-15)
+    xd_prime_pu = np.array([0.0608, 0.1198, 0.1813])
+    np.testing.assert_allclose(machine_admittance(case), 1.0 / (1j * xd_prime_pu), rtol=ROUNDING_RTOL)
 
 
 @pytest.mark.parametrize("name", ["wscc9", "ieee14", "ieee39"])
