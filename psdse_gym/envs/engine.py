@@ -126,8 +126,9 @@ class EnvConfig:
             raise PsdseError(f"reward_scale must be (angle rad, speed rad/s), both positive, got {reward_scale!r}")
         if max_stages < 1:
             raise PsdseError(f"max_stages must be >= 1, got {max_stages}")
+        # The length is snapped to the report grid (T / rate), so the t Box ends at the last report.
         return cls(
-            case=case, pmu=pmu, sampler=sampler, episode_length_s=float(episode_length_s),
+            case=case, pmu=pmu, sampler=sampler, episode_length_s=round(n_reports) / pmu.rate_hz,
             substeps_per_report=int(substeps_per_report), process_noise_pu=float(process_noise_pu),
             prior_std=(float(prior_std[0]), float(prior_std[1])), model_error=model_error,
             dtype=np_dtype.type, reward_scale=(float(reward_scale[0]), float(reward_scale[1])),
@@ -167,7 +168,9 @@ class EpisodeEngine:
         self.n = case.n_machines
         self.m = self.layout.n_channels
         self.T = config.n_reports
-        self.t_s = np.arange(self.T + 1) * config.pmu.report_interval_s
+        # k / rate, not k * (1 / rate): the product can land one ulp above the episode length
+        # (e.g. 3 * 0.1 > 0.3), putting the last observation's t outside its Box.
+        self.t_s = np.arange(self.T + 1) / config.pmu.rate_hz
         self._nominal_pf = solve_power_flow(case)
         self.model = SystemModel(
             self.layout, self.n, config.max_stages, self.batch_size, config.pmu.report_interval_s,

@@ -43,6 +43,7 @@ class DSEVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] | None = None
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._all = np.arange(self.num_envs)
+        self._started = False
 
     @property
     def model(self):
@@ -67,6 +68,7 @@ class DSEVectorEnv(VectorEnv):
         scenarios, scales = reset_options(options, self.num_envs)
         self.engine.reset(self._all, self._rngs, scenarios, scales)
         self._autoreset[:] = False
+        self._started = True
         return self.engine.observation(), self._reset_infos(self._all)
 
     def _reset_infos(self, rows: NDArray[np.int64]) -> dict[str, Any]:
@@ -83,6 +85,8 @@ class DSEVectorEnv(VectorEnv):
         return infos
 
     def step(self, actions: NDArray):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
         resetting = np.flatnonzero(self._autoreset)
         stepping = np.flatnonzero(~self._autoreset)
         rewards = np.zeros(self.num_envs)
