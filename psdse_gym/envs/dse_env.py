@@ -103,7 +103,9 @@ class DSEEnv(gym.Env):
     ``process_noise_pu`` (std of the mechanical-power noise of the truth, default 1e-3),
     ``prior_std`` ((rad, rad/s)), ``model_error`` (`ModelError`, dict or True: the model
     the estimator gets is wrong, the truth is not), ``dtype`` ("float64" or "float32" for
-    ``z`` and ``t``), ``reward_scale``, ``max_stages``, ``render_mode`` ("rgb_array").
+    ``z`` and ``t``), ``reward_scale``, ``max_stages``, ``stage_telemetry`` (False: the
+    observed stage is always 0 and the model knows only the pre-disturbance network),
+    ``render_mode`` ("rgb_array"). Benchmark task variants: `psdse_gym.envs.tasks`.
     ``reset(options={"scenario": Scenario, "load_scale": float})`` fixes one episode.
 
     ## Version History

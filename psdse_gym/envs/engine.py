@@ -64,6 +64,7 @@ class EnvConfig:
     dtype: type = np.float64
     reward_scale: tuple[float, float] = (0.01, 0.01)
     max_stages: int = 4
+    stage_telemetry: bool = True
 
     @classmethod
     def build(
@@ -80,6 +81,7 @@ class EnvConfig:
         dtype: str | type = "float64",
         reward_scale: tuple[float, float] = (0.01, 0.01),
         max_stages: int = 4,
+        stage_telemetry: bool = True,
     ) -> EnvConfig:
         """Check and normalize the keyword arguments of the envs."""
         case = load_case(case) if isinstance(case, str) else case
@@ -132,7 +134,7 @@ class EnvConfig:
             substeps_per_report=int(substeps_per_report), process_noise_pu=float(process_noise_pu),
             prior_std=(float(prior_std[0]), float(prior_std[1])), model_error=model_error,
             dtype=np_dtype.type, reward_scale=(float(reward_scale[0]), float(reward_scale[1])),
-            max_stages=int(max_stages),
+            max_stages=int(max_stages), stage_telemetry=bool(stage_telemetry),
         )
 
     @property
@@ -283,6 +285,8 @@ class EpisodeEngine:
                 model_system = pad_stages(model_system, cfg.max_stages)
                 mats, available = measurement_matrices(model_case, schedule, self.layout)
                 model_mats, model_available = _pad_mats(mats, cfg.max_stages), _pad_rows(available, cfg.max_stages)
+            if not cfg.stage_telemetry:
+                model_system, model_mats, model_available = _only_first_stage(model_system, model_mats, model_available)
             errors = draw_episode_errors(rng, cfg.pmu, self.layout.sigma, self.T + 1)
             prior_var = np.concatenate([np.full(n, cfg.prior_std[0] ** 2), np.full(n, cfg.prior_std[1] ** 2)])
             prior_mean = x_true[i, 0] + np.sqrt(prior_var) * rng.standard_normal(2 * n)
@@ -294,7 +298,7 @@ class EpisodeEngine:
             self.z_obs[row] = np.where(delivered, z, 0.0)
             self.mask[row] = delivered
             self.x_true[row] = x_true[i]
-            self.stage[row] = stage
+            self.stage[row] = stage if cfg.stage_telemetry else 0
             self.phase[row] = draw.system.phase[0, stage]
             self.k[row] = 0
             self.scenarios[row] = draw.scenario
@@ -381,6 +385,25 @@ def _measure_episode(
     kinds = tuple(k for k, _ in layout.blocks)
     per_report = mats.take((stage,))  # (T, rows, n)
     return measure(delta, e_mag, per_report, kinds)
+
+
+def _only_first_stage(
+    system: SwingSystem, mats: MeasurementMatrices, available: NDArray[np.bool_]
+) -> tuple[SwingSystem, MeasurementMatrices, NDArray[np.bool_]]:
+    """What the model knows without stage telemetry: the pre-disturbance network in every slot."""
+    def first(a: NDArray, axis: int) -> NDArray:
+        index = [slice(None)] * a.ndim
+        index[axis] = slice(0, 1)
+        return np.repeat(a[tuple(index)], a.shape[axis], axis=axis)
+
+    blind = SwingSystem(
+        y_red=first(system.y_red, 1), v_recon=first(system.v_recon, 1),
+        t_switch_s=np.full_like(system.t_switch_s, np.inf), phase=first(system.phase, 1),
+        e_mag_pu=system.e_mag_pu, p_mech_pu=system.p_mech_pu, m=system.m, d_pu=system.d_pu,
+        x0=system.x0, machine_bus=system.machine_bus,
+    )
+    blind_mats = MeasurementMatrices(*(first(a, 0) for a in (mats.v_pmu, mats.v_term, mats.y_term, mats.i_branch)))
+    return blind, blind_mats, first(available, 0)
 
 
 def _pad_rows(a: NDArray, n_stages: int) -> NDArray:

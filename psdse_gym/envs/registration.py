@@ -13,7 +13,8 @@ psdse_gym/NewEngland39-Paper-v0    ieee39    the paper's: fault at bus 4 at 1 s,
 =================================  ========  ==================================================
 
 All use the paper's PMU set (every bus voltage phasor plus generator P and Q, sigma 1e-2,
-60 reports/s) unless overridden with ``pmu=``.
+60 reports/s) unless overridden with ``pmu=``. The benchmark suite's task variants
+(``psdse_gym/<System>-<Task>-v0``, see `psdse_gym.envs.tasks`) are registered too.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 from psdse_gym.dynamics.events import Scenario
+from psdse_gym.envs.tasks import SYSTEMS, TASKS
 
 ENTRY_POINT = "psdse_gym.envs.dse_env:DSEEnv"
 VECTOR_ENTRY_POINT = "psdse_gym.envs.vector_env:DSEVectorEnv"
@@ -34,8 +36,13 @@ ENV_IDS: dict[str, dict] = {
 }
 
 
+TASK_IDS: dict[str, dict] = {
+    task.env_id(system): {"case": case, **task.kwargs} for system, case in SYSTEMS.items() for task in TASKS.values()
+}
+
+
 def register_envs() -> None:
-    """Register every id in `ENV_IDS` (idempotent)."""
-    for env_id, kwargs in ENV_IDS.items():
+    """Register every id in `ENV_IDS` and `TASK_IDS` (idempotent)."""
+    for env_id, kwargs in {**ENV_IDS, **TASK_IDS}.items():
         if env_id not in registry:
             register(id=env_id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT, kwargs=dict(kwargs))

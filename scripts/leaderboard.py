@@ -1,0 +1,175 @@
+"""Run every estimator on every benchmark task with fixed seeds and publish one table.
+
+    python scripts/leaderboard.py --quick          # WSCC9 tasks, 4 episodes each: minutes on 2 cores
+    python scripts/leaderboard.py                  # all systems, 20 episodes each
+
+Writes ``runs/leaderboard/leaderboard.md``, ``leaderboard.csv`` and ``leaderboard.png``
+(one panel per task). Rows are estimators, columns are tasks; each cell reads
+``δ RMSE (deg) / Δω RMSE (rad/s) / NEES in band (%) / diverged (%) / µs per step``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate, provenance, write_atomic
+from psdse_gym.envs.tasks import SYSTEMS, TASKS
+
+#: Estimators on the board: every built-in except the filterpy references (same numbers as native).
+DEFAULT_ESTIMATORS = tuple(name for name in ESTIMATORS if not name.endswith("-filterpy"))
+#: Leaderboard seeds start here (apart from anything a learned model trains on).
+LEADERBOARD_SEED = 10_000
+
+
+@dataclass
+class Args:
+    quick: bool = False
+    systems: list[str] = field(default_factory=list)
+    tasks: list[str] = field(default_factory=lambda: list(TASKS))
+    estimators: list[str] = field(default_factory=lambda: list(DEFAULT_ESTIMATORS))
+    episodes: int = 0
+    seed: int = LEADERBOARD_SEED
+    out_dir: str = "runs/leaderboard"
+    episode_length_s: float = 0.0
+
+    def resolved(self) -> Args:
+        """Fill the sizes that depend on ``--quick``."""
+        systems = self.systems or (["WSCC9"] if self.quick else list(SYSTEMS))
+        episodes = self.episodes or (4 if self.quick else 20)
+        return Args(self.quick, systems, self.tasks, self.estimators, episodes, self.seed, self.out_dir, self.episode_length_s)
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="WSCC9 only, 4 episodes per task")
+    p.add_argument("--systems", nargs="+", default=[], help=f"systems, from {list(SYSTEMS)}")
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), help=f"tasks, from {list(TASKS)}")
+    p.add_argument("--estimators", nargs="+", default=list(DEFAULT_ESTIMATORS), help=f"from {sorted(ESTIMATORS)}")
+    p.add_argument("--episodes", type=int, default=0, help="episodes per task (default 4 quick, 20 full)")
+    p.add_argument("--seed", type=int, default=LEADERBOARD_SEED, help="seed of episode 0 of every task")
+    p.add_argument("--out-dir", default="runs/leaderboard", help="output folder")
+    p.add_argument("--episode-length-s", type=float, default=0.0, help="override the episode length (tests)")
+    return Args(**vars(p.parse_args(argv))).resolved()
+
+
+def cell(result: EvaluationResult, estimator: str) -> dict[str, float]:
+    r = result.estimators[estimator]
+    return {
+        "delta_rmse_deg": r.rmse_delta_deg,
+        "omega_rmse_rad_s": r.rmse_omega_rad_s,
+        "nees_in_band_pct": 100 * r.nees_in_band_share,
+        "diverged_pct": 100 * r.divergence_rate,
+        "us_per_step": r.us_per_episode_step,
+    }
+
+
+def run(args: Args) -> dict[str, dict[str, dict[str, float]]]:
+    """``board[task_id][estimator] = cell metrics`` for every requested task and estimator."""
+    unknown = [s for s in args.systems if s not in SYSTEMS] + [t for t in args.tasks if t not in TASKS]
+    unknown += [e for e in args.estimators if e not in ESTIMATORS]
+    if unknown:
+        raise SystemExit(f"unknown systems/tasks/estimators: {unknown}")
+    env_kwargs = {"episode_length_s": args.episode_length_s} if args.episode_length_s else {}
+    board: dict[str, dict[str, dict[str, float]]] = {}
+    for system in args.systems:
+        for task in args.tasks:
+            env_id = TASKS[task].env_id(system)
+            result = evaluate(env_id, args.estimators, episodes=args.episodes, seed=args.seed, progress=True, **env_kwargs)
+            board[env_id] = {name: cell(result, name) for name in args.estimators}
+    return board
+
+
+def to_markdown(board: dict[str, dict[str, dict[str, float]]], args: Args, command: str) -> str:
+    meta = provenance()
+    tasks = list(board)
+    estimators = list(next(iter(board.values())))
+    lines = [
+        "# psdse-gym leaderboard",
+        "",
+        f"Made by `{command}` at commit `{meta['git_commit']}` (psdse-gym {meta['psdse_gym_version']}, "
+        f"numpy {meta['numpy']}, scipy {meta['scipy']}, gymnasium {meta['gymnasium']}, Python {meta['python']}) "
+        f"on {meta['date_utc']}; {args.episodes} episodes per task, seeds {args.seed}..{args.seed + args.episodes - 1}.",
+        "",
+        "Each cell: δ RMSE (deg) / Δω RMSE (rad/s) / NEES in the 95 % band (% of reports) / diverged (% of episodes) "
+        "/ µs per episode-step (batched).",
+        "",
+        "| estimator | " + " | ".join(t.split("/")[-1].removesuffix("-v0") for t in tasks) + " |",
+        "|---|" + "---|" * len(tasks),
+    ]
+    for est in estimators:
+        cells = []
+        for t in tasks:
+            c = board[t][est]
+            cells.append(
+                f"{c['delta_rmse_deg']:.3f} / {c['omega_rmse_rad_s']:.4f} / {c['nees_in_band_pct']:.0f} / "
+                f"{c['diverged_pct']:.0f} / {c['us_per_step']:.0f}"
+            )
+        lines.append(f"| {est} | " + " | ".join(cells) + " |")
+    lines += ["", "Tasks:", ""]
+    lines += [f"- **{name}**: {task.stresses}" for name, task in TASKS.items()]
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(board: dict[str, dict[str, dict[str, float]]]) -> str:
+    buffer = io.StringIO()
+    writer = None
+    for task, row in board.items():
+        for est, c in row.items():
+            record = {"task": task, "estimator": est, **c}
+            if writer is None:
+                writer = csv.DictWriter(buffer, fieldnames=list(record))
+                writer.writeheader()
+            writer.writerow(record)
+    return buffer.getvalue()
+
+
+def plot(board: dict[str, dict[str, dict[str, float]]], path: Path) -> None:
+    """One panel per task: δ RMSE of each estimator (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(board)
+    cols = min(4, len(tasks))
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.8 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        names = list(board[task])
+        values = [board[task][n]["delta_rmse_deg"] for n in names]
+        ax.bar(range(len(names)), values, color="tab:blue")
+        ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=7)
+        ax.set_yscale("log")
+        ax.set_title(task.split("/")[-1], fontsize=9)
+        ax.set_ylabel("δ RMSE (deg)", fontsize=8)
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    board = run(args)
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    command = "python scripts/leaderboard.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    markdown = to_markdown(board, args, command.strip())
+    write_atomic(out / "leaderboard.md", markdown)
+    write_atomic(out / "leaderboard.csv", to_csv(board))
+    plot(board, out / "leaderboard.png")
+    print(markdown)
+    print(f"wrote {out}/leaderboard.md, .csv and .png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

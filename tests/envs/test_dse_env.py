@@ -1,0 +1,331 @@
+"""Tests of `DSEEnv`: determinism, pickling, honest timing, oracle scores, masks, errors."""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from env_helpers import SHORT_EPISODE_S, assert_episodes_equal, make_short, run_episode
+from gymnasium.error import ResetNeeded
+
+from psdse_gym.dynamics import Scenario
+from psdse_gym.dynamics.stages import PHASES
+from psdse_gym.envs import DSEEnv, ModelError
+from psdse_gym.errors import ActionError, MeasurementError, PsdseError
+from psdse_gym.measurements import CHANNEL_KINDS
+
+SEED = 2024
+#: Steps taken before a pickle round-trip.
+STEPS_BEFORE_PICKLE = 45
+#: Sample std of the normalized measurement residual vs 1; loss and gross-error shares.
+STD_RTOL = 0.05
+SHARE_RTOL = 0.15
+#: Residuals beyond this many sigmas are gross errors (they are 20 sigmas by default).
+GROSS_THRESHOLD_SIGMAS = 8.0
+#: Arithmetic done in another order (wrapping, the mean in the reward): relative.
+ROUND_OFF_RTOL = 1e-9
+ROUND_OFF_ATOL = 1e-12
+
+
+def _prior_policy(_env, _obs, info):
+    return info["prior_mean"]
+
+
+def _oracle(env, _obs, _info):
+    engine = env.unwrapped.engine
+    return engine.x_true[0, engine.k[0]]  # the true state of the report just observed (test privilege)
+
+
+# ------------------------------------------------------------------ determinism
+def test_same_seed_same_episode(env_id):
+    a = run_episode(make_short(env_id), SEED)
+    b = run_episode(make_short(env_id), SEED)
+    assert_episodes_equal(a, b)
+    assert len(a["reward"]) == SHORT_EPISODE_S * 60
+
+
+def test_different_seeds_differ(env_id):
+    a = run_episode(make_short(env_id), SEED)
+    b = run_episode(make_short(env_id), SEED + 1)
+    assert not np.array_equal(a["obs"]["z"], b["obs"]["z"])
+    assert not np.array_equal(a["reward"], b["reward"])
+    assert not np.array_equal(a["reset_info"]["prior_mean"], b["reset_info"]["prior_mean"])
+
+
+def test_reset_without_seed_continues_the_stream():
+    env = make_short("psdse_gym/WSCC9-v0")
+    first = run_episode(env, SEED)
+    second = run_episode(env, None)
+    assert not np.array_equal(first["obs"]["z"], second["obs"]["z"])
+    again = make_short("psdse_gym/WSCC9-v0")
+    run_episode(again, SEED)
+    assert_episodes_equal(second, run_episode(again, None))
+
+
+def test_pickle_round_trip_continues_identically(env_id):
+    env = make_short(env_id)
+    _, info = env.reset(seed=SEED)
+    for _ in range(STEPS_BEFORE_PICKLE):
+        env.step(info["prior_mean"])
+    clone = pickle.loads(pickle.dumps(env))
+    action = info["prior_mean"] + 0.01
+
+    def rest(e):
+        out, truncated = [], False
+        while not truncated:
+            obs, reward, _, truncated, step_info = e.step(action)
+            out.append((obs, reward, step_info))
+        return out
+
+    for (obs_a, r_a, i_a), (obs_b, r_b, i_b) in zip(rest(env), rest(clone), strict=True):
+        for key in obs_a:
+            np.testing.assert_array_equal(obs_a[key], obs_b[key])
+        assert r_a == r_b
+        np.testing.assert_array_equal(i_a["true_state"], i_b["true_state"])
+    # The generator went along too: the next episodes agree.
+    assert_episodes_equal(run_episode(env, None), run_episode(clone, None))
+
+
+# ------------------------------------------------------------ timing and scoring
+def test_oracle_scores_zero(env_id):
+    record = run_episode(make_short(env_id), SEED, _oracle)
+    np.testing.assert_array_equal(record["reward"], 0.0)
+    np.testing.assert_array_equal(record["info"]["error"], 0.0)
+
+
+def test_frozen_prefault_estimate_is_worse_during_and_after_the_fault(env_id):
+    frozen = lambda env, _obs, _info: env.unwrapped.model.x_equilibrium[0]  # noqa: E731
+    record = run_episode(make_short(env_id), SEED, frozen)
+    phase = record["info"]["phase"]
+    mean = {p: record["reward"][phase == p].mean() for p in PHASES}
+    assert set(phase) == set(PHASES)
+    assert mean["fault"] < mean["pre-fault"]
+    assert mean["post-fault"] < mean["pre-fault"]
+
+
+def test_info_holds_only_the_scored_report(env_id):
+    env = make_short(env_id)
+    obs, info = env.reset(seed=SEED)
+    engine = env.unwrapped.engine
+    x_true, t_grid = engine.x_true[0], engine.t_s
+    n = engine.n
+    for k in range(engine.T):
+        action = info["prior_mean"]
+        next_obs, reward, _, _, step_info = env.step(action)
+        assert step_info["report"] == k
+        assert step_info["t_s"] == obs["t"][0] == t_grid[k]
+        np.testing.assert_array_equal(step_info["true_state"], x_true[k])
+        assert next_obs["t"][0] == t_grid[k + 1]
+        for key, value in step_info.items():
+            if isinstance(value, np.ndarray) and value.shape == (2 * n,) and key != "error":
+                assert not np.array_equal(value, x_true[k + 1]), key
+        error = action - x_true[k]
+        np.testing.assert_array_equal(step_info["omega_error_rad_s"], error[n:])
+        np.testing.assert_allclose(step_info["delta_error_rad"], (error[:n] + np.pi) % (2 * np.pi) - np.pi, atol=ROUND_OFF_ATOL)
+        assert step_info["phase"] == PHASES[engine.phase[0, k]]
+        obs = next_obs
+
+
+def test_reward_wraps_angle_errors_and_uses_the_scale():
+    env = make_short("psdse_gym/WSCC9-v0", reward_scale=(0.1, 2.0))
+    env.reset(seed=SEED)
+    engine = env.unwrapped.engine
+    n = engine.n
+    action = engine.x_true[0, 0].copy()
+    action[0] += 2 * np.pi + 0.05  # a whole turn off is no error
+    action[n] -= 0.5
+    _, reward, _, _, info = env.step(action)
+    np.testing.assert_allclose(info["delta_error_rad"][0], 0.05, rtol=ROUND_OFF_RTOL)
+    np.testing.assert_allclose(reward, -((0.05 / 0.1) ** 2 + (0.5 / 2.0) ** 2) / (2 * n), rtol=ROUND_OFF_RTOL)
+
+
+def test_render_draws_an_rgb_image():
+    env = make_short("psdse_gym/WSCC9-v0", render_mode="rgb_array")
+    _, info = env.reset(seed=SEED)
+    for _ in range(5):
+        env.step(info["prior_mean"])
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    assert image.shape[0] > 100 and image.shape[1] > 100
+    assert image.std() > 0  # not blank
+
+
+# ----------------------------------------------------------------- observation
+def test_float32_observations_are_in_the_space():
+    env = make_short("psdse_gym/NewEngland39-v0", dtype="float32")
+    obs, info = env.reset(seed=SEED)
+    assert obs["z"].dtype == np.float32 and obs["t"].dtype == np.float32
+    assert obs in env.observation_space
+    for _ in range(3):
+        obs, *_ = env.step(info["prior_mean"])
+        assert obs in env.observation_space
+    # The same episode as in float64, rounded once.
+    z64 = make_short("psdse_gym/NewEngland39-v0").reset(seed=SEED)[0]["z"]
+    np.testing.assert_array_equal(env.reset(seed=SEED)[0]["z"], z64.astype(np.float32))
+
+
+def test_observations_stay_in_the_space_over_an_episode(env_id):
+    env = make_short(env_id)
+    record = run_episode(env, SEED)
+    space = env.observation_space
+    for k in range(len(record["reward"]) + 1):
+        assert {key: v[k] for key, v in record["obs"].items()} in space
+
+
+@pytest.mark.parametrize(("rate_hz", "length_s"), [(10, 0.3), (25, 1.4), (100, 0.7), (60, 0.7 + 1e-11)])
+def test_last_report_time_is_inside_the_space(rate_hz, length_s):
+    # k * (1 / rate) can exceed the episode length by an ulp (3 * 0.1 > 0.3); k / rate cannot.
+    env = DSEEnv(case="wscc9", pmu={"rate_hz": rate_hz}, episode_length_s=length_s)
+    _, info = env.reset(seed=SEED)
+    truncated = False
+    while not truncated:
+        obs, _, _, truncated, _ = env.step(info["prior_mean"])
+    assert obs["t"][0] == env.observation_space["t"].high[0] == env.config.episode_length_s
+    assert obs in env.observation_space
+
+
+def test_masks_drop_what_they_say():
+    # Paper 9-bus scenario with every channel kind and bursty losses.
+    pmu = {"channels": CHANNEL_KINDS, "dropout_prob": 0.2, "dropout_burst_reports": 3.0}
+    env = gym.make("psdse_gym/WSCC9-Paper-v0", pmu=pmu)
+    record = run_episode(env, SEED)
+    z, mask, stage = record["obs"]["z"], record["obs"]["mask"], record["obs"]["stage"]
+    names = np.array(env.unwrapped.model.layout.names)
+    assert mask.dtype == np.int8
+    np.testing.assert_array_equal(z[mask == 0], 0.0)
+    phase = np.array([PHASES[p] for p in env.unwrapped.engine.phase[0]])
+    va8 = names == "Va@8"
+    line89 = np.isin(names, ["Imag@8-9", "Iang@8-9", "Imag@8-9@to", "Iang@8-9@to"])
+    np.testing.assert_array_equal(mask[phase == "fault"][:, va8], 0)
+    np.testing.assert_array_equal(mask[phase == "post-fault"][:, line89], 0)
+    available = env.unwrapped.model.available[0][stage]
+    assert not np.any(mask.astype(bool) & ~available)
+    np.testing.assert_allclose(1.0 - mask[available].mean(), 0.2, rtol=SHARE_RTOL)
+
+
+def test_measurement_errors_in_z_match_the_config():
+    pmu = {"bad_data_prob": 0.02, "bad_data_sigmas": 20.0}
+    env = gym.make("psdse_gym/NewEngland39-Paper-v0", pmu=pmu)
+    env.reset(seed=SEED)
+    engine, model = env.unwrapped.engine, env.unwrapped.model
+    z_true = np.stack([model.h(engine.x_true[0, k][None], engine.stage[0, k : k + 1])[0] for k in range(engine.T + 1)])
+    normalized = model.residual_z(engine.z_obs[0], z_true) / model.layout.sigma
+    delivered = engine.mask[0].astype(bool)
+    gross = delivered & (np.abs(normalized) > GROSS_THRESHOLD_SIGMAS)
+    np.testing.assert_allclose(gross.sum() / delivered.sum(), 0.02, rtol=SHARE_RTOL)
+    np.testing.assert_allclose(np.abs(normalized[gross]).mean(), 20.0, rtol=STD_RTOL)
+    np.testing.assert_allclose(normalized[delivered & ~gross].std(), 1.0, rtol=STD_RTOL)
+
+
+# ------------------------------------------------------------------ reset options
+def test_reset_options_fix_the_episode():
+    env = make_short("psdse_gym/IEEE14-v0")
+    scenario = Scenario.fault_and_trip(4, (4, 5), t_fault_s=0.5, name="mine")
+    _, info = env.reset(seed=SEED, options={"scenario": scenario, "load_scale": 1.05})
+    assert info["scenario"] == scenario and info["load_scale"] == 1.05
+    assert env.unwrapped.engine.scenarios[0] == scenario
+    with pytest.raises(ValueError, match=r"unknown reset options \['fault'\]"):
+        env.reset(options={"fault": 3})
+
+
+# ----------------------------------------------------------------- model error
+def test_model_error_changes_the_model_not_the_truth():
+    plain = make_short("psdse_gym/NewEngland39-v0")
+    wrong = make_short("psdse_gym/NewEngland39-v0", model_error={"h_rel": 0.1, "xd_prime_rel": 0.1, "load_rel": 0.05})
+    plain.reset(seed=SEED)
+    wrong.reset(seed=SEED)
+    truth, model = plain.unwrapped, wrong.unwrapped
+    # The truth, drawn before the model error, is the same episode.
+    np.testing.assert_array_equal(model.engine.x_true, truth.engine.x_true)
+    assert model.engine.scenarios == truth.engine.scenarios
+    np.testing.assert_array_equal(model.engine.stage, truth.engine.stage)
+    # The model differs; without model error it is the truth's (same seed, same episode).
+    m_ratio = model.model.m / truth.model.m
+    assert np.all(np.abs(m_ratio - 1.0) <= 0.1) and np.all(m_ratio != 1.0)
+    for name in ("e_mag_pu", "p_mech_pu", "x_equilibrium", "y_red"):
+        assert not np.allclose(getattr(model.model, name), getattr(truth.model, name)), name
+    np.testing.assert_array_equal(truth.model.x_equilibrium[0], truth.engine.x_true[0, 0])
+    np.testing.assert_array_equal(model.model.available, truth.model.available)
+
+
+def test_zero_model_error_is_the_truth():
+    plain = make_short("psdse_gym/WSCC9-v0")
+    zero = make_short("psdse_gym/WSCC9-v0", model_error=ModelError(0.0, 0.0, 0.0))
+    plain.reset(seed=SEED)
+    zero.reset(seed=SEED)
+    for name in ("m", "e_mag_pu", "p_mech_pu", "x_equilibrium", "y_red"):
+        np.testing.assert_allclose(getattr(zero.unwrapped.model, name), getattr(plain.unwrapped.model, name), rtol=ROUND_OFF_RTOL)
+
+
+# ---------------------------------------------------------------------- errors
+@pytest.fixture(scope="module")
+def wscc9():
+    env = DSEEnv(case="wscc9", episode_length_s=0.5)
+    env.reset(seed=SEED)
+    return env
+
+
+@pytest.mark.parametrize(
+    ("action", "match"),
+    [
+        (np.zeros(3), r"shape \(3,\); expected \(6,\)"),
+        (np.zeros((1, 7)), r"shape \(1, 7\)"),
+        (np.array([0.0, np.nan, 0, 0, 0, 0]), r"non-finite entry \(nan\) at index \[0, 1\]"),
+        (np.array([0.0, 0, 0, 0, 0, np.inf]), r"non-finite entry \(inf\)"),
+        ("abc", "numeric"),
+    ],
+)
+def test_bad_action_raises_action_error(wscc9, action, match):
+    k = wscc9.engine.k[0]
+    with pytest.raises(ActionError, match=match):
+        wscc9.step(action)
+    assert wscc9.engine.k[0] == k  # a rejected action does not advance the episode
+
+
+def test_step_before_reset():
+    with pytest.raises(RuntimeError, match="reset"):
+        DSEEnv(case="wscc9", episode_length_s=0.5).step(np.zeros(6))
+    with pytest.raises(ResetNeeded):
+        gym.make("psdse_gym/WSCC9-v0", episode_length_s=0.5).step(np.zeros(6))
+
+
+def test_step_after_truncation():
+    env = DSEEnv(case="wscc9", episode_length_s=1 / 60)
+    _, info = env.reset(seed=SEED)
+    assert env.step(info["prior_mean"])[3] is True
+    with pytest.raises(RuntimeError, match="truncated"):
+        env.step(info["prior_mean"])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"pmu": {"placement": (1, 999)}}, MeasurementError, r"unknown bus 999"),
+        ({"pmu": {"rate_hz": 45}}, MeasurementError, r"rate_hz must be one of .* got 45"),
+        ({"pmu": "all"}, PsdseError, "pmu must be a PMUConfig"),
+        ({"episode_length_s": 1.005}, PsdseError, r"whole number of report intervals \(1/60 s\)"),
+        ({"episode_length_s": 1.0, "pmu": {"rate_hz": 30}, "substeps_per_report": 0}, PsdseError, "substeps"),
+        ({"episode_length_s": -1.0}, PsdseError, "episode_length_s"),
+        ({"dtype": "float16"}, PsdseError, "dtype must be float32 or float64, got 'float16'"),
+        ({"dtype": "int32"}, PsdseError, "dtype must be float32 or float64"),
+        ({"dtype": "banana"}, PsdseError, "dtype must be float32 or float64, got 'banana'"),
+        ({"prior_std": (0.1, -1.0)}, PsdseError, "prior_std"),
+        ({"reward_scale": (0.0, 1.0)}, PsdseError, "reward_scale"),
+        ({"process_noise_pu": np.nan}, PsdseError, "process_noise_pu"),
+        ({"model_error": {"h_rel": 1.5}}, PsdseError, "h_rel"),
+        ({"case": "wscc9", "scenario": Scenario(), "sampler": object()}, PsdseError, "not both"),
+        ({"render_mode": "human"}, ValueError, "render_mode must be one of"),
+    ],
+)
+def test_bad_kwargs_name_the_problem(kwargs, error, match):
+    kwargs = {"case": "wscc9", **kwargs}
+    with pytest.raises(error, match=match):
+        DSEEnv(**kwargs)
+
+
+def test_too_many_stages_names_the_limit():
+    env = DSEEnv(case="wscc9", episode_length_s=0.5, max_stages=2)
+    with pytest.raises(PsdseError, match="max_stages"):
+        env.reset(seed=SEED, options={"scenario": Scenario.paper_wscc9()})
