@@ -64,10 +64,11 @@ class UKF(KalmanEstimator):
 
     Angles. State angles stay unwrapped; measurement residuals wrap angle channels
     (`SystemModel.residual_z`). The mean of angle measurements is taken relative to the
-    first sigma point, ``z^ = Z_0 + sum Wm_i wrap(Z_i - Z_0)``: the points lie within a few
-    standard deviations (milliradians) of each other, far inside (-pi, pi], so the wrapped
-    differences are exact and the mean is right even for a bus angle near +-pi, where a
-    plain weighted mean of wrapped values would not be.
+    first sigma point: with ``d_i = wrap(Z_i - Z_0)``, ``z^ = Z_0 + sum Wm_i d_i`` and
+    ``dZ_i = d_i - sum Wm_j d_j`` (= ``wrap(Z_i - z^)``, no second wrap needed). The points lie
+    within a few standard deviations (milliradians) of each other, far inside (-pi, pi], so
+    the wrapped differences are exact and the mean is right even for a bus angle near +-pi,
+    where a plain weighted mean of wrapped values would not be.
 
     Missing channels: their ``dZ_i`` entries and residual are set to zero (rows and columns
     of S become zero but for a unit diagonal, their R entry is replaced by 1); such a channel
@@ -114,11 +115,12 @@ class UKF(KalmanEstimator):
         self.sigmas_h = np.zeros((b, k, m))
         self.z_pred = np.zeros((b, m))
         self._mask = np.ones((b, m), dtype=bool)
+        self._d_z = np.zeros((b, k, m))
 
     @property
     def S(self) -> NDArray[np.float64]:
         """Innovation covariance of the last update ``(B, m, m)`` (missing channels: unit diagonal)."""
-        d_z = self._dz()
+        d_z = self._d_z
         r = np.where(self._mask, self.r_var, 1.0)
         return symmetrize(_t(d_z * self.points.Wc[:, None]) @ d_z + r[:, None, :] * np.eye(r.shape[-1]))
 
@@ -137,10 +139,6 @@ class UKF(KalmanEstimator):
         self.P_prior = symmetrize(_t(d_x * wc[:, None]) @ d_x + self.Q)
         self._keep_restarted(restart)
 
-    def _dz(self) -> NDArray[np.float64]:
-        d_z = self.model.residual_z(self.sigmas_h, self.z_pred[:, None, :])
-        return np.where(self._mask[:, None, :], d_z, 0.0)
-
     def _update(self, report: Report) -> None:
         model, mask = self.model, report.mask
         wm, wc = self.points.Wm, self.points.Wc
@@ -148,11 +146,14 @@ class UKF(KalmanEstimator):
         chol, self.P_prior = self._factor(self.P_prior)
         X = self.points.from_cholesky(x, chol)
         Z = model.h(X, report.stage)  # (B, K, m)
-        z_ref = Z[:, :1, :]
-        z_pred = z_ref[:, 0] + np.einsum("k,bkm->bm", wm, model.residual_z(Z, z_ref))
-        self.sigmas_f, self.sigmas_h, self.z_pred, self._mask = X, Z, z_pred, mask
+        # Angle-safe mean (see Notes): differences to the first point, wrapped once; then
+        # Z_i - z^ = d_i - mean(d), already small, so it needs no second wrap.
+        d_ref = model.residual_z(Z, Z[:, :1, :])
+        d_mean = np.einsum("k,bkm->bm", wm, d_ref)
+        z_pred = Z[:, 0] + d_mean
+        d_z = np.where(mask[:, None, :], d_ref - d_mean[:, None, :], 0.0)  # missing channels zeroed
+        self.sigmas_f, self.sigmas_h, self.z_pred, self._mask, self._d_z = X, Z, z_pred, mask, d_z
 
-        d_z = self._dz()  # missing channels zeroed (see Notes)
         d_x = model.residual_x(X, x[:, None, :])
         y = np.where(mask, model.residual_z(report.z, z_pred), 0.0)
         r = self.r_var
