@@ -140,8 +140,11 @@ class SystemModel:
     def _per_episode(self, x: NDArray, stage: NDArray) -> tuple:
         """Stage-selected arrays shaped to broadcast against ``x (B, [K,] 2n)``."""
         stage = np.asarray(stage, dtype=np.int64).reshape(-1)
-        if stage.shape[0] != x.shape[0]:
-            raise ValueError(f"stage has {stage.shape[0]} entries for a batch of {x.shape[0]} states")
+        if x.shape[0] != self.batch_size or stage.shape[0] != self.batch_size:
+            raise ValueError(
+                f"states {x.shape} and stages ({stage.shape[0]},) must have the model's batch size "
+                f"{self.batch_size} on their first axis (one row per episode)"
+            )
         rows = np.arange(x.shape[0])
         y = self.y_red[rows, stage]
         params = (self.e_mag_pu, self.p_mech_pu, self.m, self.d_pu)

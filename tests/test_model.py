@@ -175,8 +175,10 @@ def test_batched_calls_select_each_episodes_stage():
     for b in range(3):
         np.testing.assert_array_equal(model.f(x, np.full(3, stage[b]))[b], batched_f[b])
         np.testing.assert_array_equal(model.h(x, np.full(3, stage[b]))[b], batched_h[b])
-    with pytest.raises(ValueError, match="stage has 2 entries for a batch of 3"):
+    with pytest.raises(ValueError, match=r"stages \(2,\) must have the model's batch size 3"):
         model.f(x, [0, 1])
+    with pytest.raises(ValueError, match="must have the model's batch size 3"):
+        model.h(x[:2], [0, 1])  # fewer episodes than the model: never silently the first rows
 
 
 def test_residuals_wrap_angles_only(env):

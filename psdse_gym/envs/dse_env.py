@@ -82,7 +82,8 @@ class DSEEnv(gym.Env):
     ``-mean_i [(wrap(delta_hat_i - delta_i) / s_delta)^2, ((dw_hat_i - dw_i) / s_dw)^2]``
     over the 2n states, with scales ``reward_scale = (0.01 rad, 0.01 rad/s)``. A perfect
     estimate scores 0. ``info`` has the per-state errors and, after scoring, the true
-    state of the scored report (never one still to be estimated).
+    state of the scored report (never one still to be estimated); the last step's info
+    also names the episode's ``scenario``.
 
     ## Starting State
 
@@ -157,6 +158,8 @@ class DSEEnv(gym.Env):
             self._estimates.append(a[0].copy())
         info = {key: value[0] for key, value in info.items()}
         info["phase"] = PHASES[int(info["phase"])]
+        if truncated:
+            info["scenario"] = self.engine.scenarios[0]  # told only once the episode is over
         return self._observe(), float(reward[0]), False, truncated, info
 
     def render(self) -> NDArray[np.uint8] | None:

@@ -293,7 +293,9 @@ class EpisodeEngine:
             self.model.set_episode(row, model_system, model_mats, model_available, prior_mean, np.diag(prior_var))
             stage = _stages_at(draw.system, self.t_s)
             z_true = _measure_episode(x_true[i, :, angle_slice(n)], draw.system.e_mag_pu[0], draw.truth_mats, stage, self.layout)
-            delivered = errors.delivered & draw.available[stage]
+            # Without stage telemetry no channel is flagged missing by the topology (that would
+            # tell the switch): a bolted-fault bus then reports the angle of a zero phasor, plus noise.
+            delivered = errors.delivered & (draw.available[stage] if cfg.stage_telemetry else True)
             z = np.clip(z_true + errors.additive, -Z_BOUND, Z_BOUND)
             self.z_obs[row] = np.where(delivered, z, 0.0)
             self.mask[row] = delivered
@@ -363,12 +365,15 @@ class EpisodeEngine:
         return self.k[rows] >= self.T
 
     def reset_info(self, rows: Sequence[int]) -> dict[str, object]:
-        """What the agent may know at reset: the prior, and the scenario's description."""
+        """What the agent may know at reset: the prior and the operating point.
+
+        The scenario is not in it (it would tell the fault and its clearing in advance); it
+        comes in the info of the episode's last step.
+        """
         rows = np.asarray(rows)
         return {
             "prior_mean": self.model.prior_mean[rows].copy(),
             "prior_cov": self.model.prior_cov[rows].copy(),
-            "scenario": [self.scenarios[r] for r in rows],
             "load_scale": self.load_scales[rows].copy(),
         }
 

@@ -8,6 +8,7 @@ step after a truncation resets that sub-env (its action is ignored, reward 0).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -31,10 +32,16 @@ class DSEVectorEnv(VectorEnv):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("DSEVectorEnv does not render; use DSEEnv(render_mode='rgb_array')")
-        kwargs.pop("max_episode_steps", None)  # the env truncates itself at the episode length
+        # gym.make_vec passes a TimeLimit-style max_episode_steps; it shortens the episode here.
+        max_steps = kwargs.pop("max_episode_steps", None)
         self.num_envs = int(num_envs)
         self.render_mode = None
         self.config = EnvConfig.build(**kwargs)
+        if max_steps is not None:
+            if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
+                raise ValueError(f"max_episode_steps must be a positive integer, got {max_steps!r}")
+            reports = min(self.config.n_reports, int(max_steps))
+            self.config = dataclasses.replace(self.config, episode_length_s=reports / self.config.pmu.rate_hz)
         self.engine = EpisodeEngine(self.config, batch_size=self.num_envs)
         self.single_observation_space = observation_space_of(self.engine)
         self.single_action_space = action_space_of(self.engine)
@@ -108,6 +115,12 @@ class DSEVectorEnv(VectorEnv):
                     full[stepping] = value
                 infos[key] = full
                 infos[f"_{key}"] = present
+        ended = np.flatnonzero(truncations)
+        if ended.size:  # the scenario is told once the episode is over
+            infos["scenario"] = np.full(self.num_envs, None, dtype=object)
+            for r in ended:
+                infos["scenario"][r] = self.engine.scenarios[r]
+            infos["_scenario"] = truncations.copy()
         if resetting.size:
             self.engine.reset(resetting, [self.np_randoms[r] for r in resetting])
             infos.update(self._reset_infos(resetting))

@@ -102,6 +102,25 @@ def check_connected(case: Case, branch_in_service: NDArray[np.bool_] | None = No
         )
 
 
+#: Systems up to this many buses use dense matrices for the Newton steps (faster there:
+#: building sparse matrices costs more than the dense solve).
+DENSE_MAX_BUSES = 200
+
+
+def _jacobian_dense(
+    ybus: NDArray[np.complex128], v: NDArray[np.complex128], pvpq: NDArray[np.int64], pq: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """The same Jacobian as `_jacobian`, with dense arrays."""
+    i_bus = ybus @ v
+    v_norm = v / np.abs(v)
+    ds_dva = 1j * v[:, None] * np.conj(np.diag(i_bus) - ybus * v[None, :])
+    ds_dvm = v[:, None] * np.conj(ybus * v_norm[None, :]) + np.diag(np.conj(i_bus) * v_norm)
+    return np.block([
+        [ds_dva[np.ix_(pvpq, pvpq)].real, ds_dvm[np.ix_(pvpq, pq)].real],
+        [ds_dva[np.ix_(pq, pvpq)].imag, ds_dvm[np.ix_(pq, pq)].imag],
+    ])
+
+
 def _jacobian(
     ybus: sp.csr_matrix, v: NDArray[np.complex128], pvpq: NDArray[np.int64], pq: NDArray[np.int64]
 ) -> sp.csr_matrix:
@@ -119,7 +138,11 @@ def _jacobian(
 
 
 def solve_power_flow(
-    case: Case, tol: float = 1e-10, max_iter: int = 30, *, raise_on_failure: bool = True
+    case: Case,
+    tol: float = 1e-10,
+    max_iter: int = 30,
+    *,
+    raise_on_failure: bool = True,
 ) -> PowerFlowResult:
     """Solve the AC power flow of ``case`` by Newton-Raphson.
 
@@ -146,7 +169,7 @@ def solve_power_flow(
     gens = case.generators
     on = gens.in_service
     gen_pos = case.bus_index(gens.bus_id)
-    ybus = build_ybus(case)
+    ybus = build_ybus(case, dense=case.n_bus <= DENSE_MAX_BUSES)
 
     s_load = (case.buses.pd_mw + 1j * case.buses.qd_mvar) / case.base_mva
     s_gen_bus = np.zeros(case.n_bus, dtype=complex)
@@ -168,8 +191,13 @@ def solve_power_flow(
     n_pvpq = len(pvpq)
     while norm > tol and iterations < max_iter:
         iterations += 1
-        jac = _jacobian(ybus, v, pvpq, pq)
-        dx = spla.spsolve(jac, -f)
+        if isinstance(ybus, np.ndarray):
+            try:
+                dx = np.linalg.solve(_jacobian_dense(ybus, v, pvpq, pq), -f)
+            except np.linalg.LinAlgError:
+                break
+        else:
+            dx = spla.spsolve(_jacobian(ybus, v, pvpq, pq), -f)
         if not np.all(np.isfinite(dx)):
             break
         va[pvpq] += dx[:n_pvpq]

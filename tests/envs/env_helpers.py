@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 
 import psdse_gym  # noqa: F401  (registers the ids)
-from psdse_gym.envs import ENV_IDS
+from psdse_gym.envs import ENV_IDS, TASK_IDS
 
-#: Every registered id (STYLE point 15: env tests run on all of them).
+#: The base ids; most env tests run on these.
 ALL_IDS = tuple(ENV_IDS)
+#: The benchmark-suite task ids (STYLE point 15: check_env and determinism run on them too).
+TASK_ID_LIST = tuple(TASK_IDS)
 #: Episode length used where a full registered episode is not needed, s.
 SHORT_EPISODE_S = 2.0
 #: The one message of gymnasium's checker that does not apply (see test_checker.py).
@@ -54,6 +56,7 @@ def run_episode(env: gym.Env, seed: int | None, policy=None) -> dict[str, Any]:
         "reward": np.array(rewards),
         "info": stack_infos(infos),
         "reset_info": reset_info,
+        "scenario": infos[-1]["scenario"],
     }
 
 
@@ -67,4 +70,4 @@ def assert_episodes_equal(a: dict, b: dict) -> None:
         np.testing.assert_array_equal(a["info"][key], b["info"][key], err_msg=f"info[{key!r}]")
     for key in ("prior_mean", "prior_cov", "load_scale"):
         np.testing.assert_array_equal(a["reset_info"][key], b["reset_info"][key], err_msg=f"reset_info[{key!r}]")
-    assert a["reset_info"]["scenario"] == b["reset_info"]["scenario"]
+    assert a["scenario"] == b["scenario"]

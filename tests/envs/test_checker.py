@@ -18,7 +18,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import FlattenObservation, RecordEpisodeStatistics, TimeLimit
 
-from env_helpers import ALL_IDS, SYMMETRIC_BOX_WARNING, make_short
+from env_helpers import ALL_IDS, SYMMETRIC_BOX_WARNING, TASK_ID_LIST, assert_episodes_equal, make_short, run_episode
 
 #: RecordEpisodeStatistics sums float rewards in another order (relative).
 RETURN_RTOL = 1e-12
@@ -36,6 +36,15 @@ def _check_strict(env: gym.Env) -> None:
 
 def test_check_env_passes(env_id):
     _check_strict(gym.make(env_id))
+
+
+@pytest.mark.parametrize("task_id", TASK_ID_LIST)
+def test_check_env_and_determinism_on_every_task(task_id):
+    # Short episodes: the checker's resets simulate whole episodes.
+    _check_strict(make_short(task_id, episode_length_s=0.5))
+    a = run_episode(make_short(task_id, episode_length_s=0.5), seed=SEED)
+    b = run_episode(make_short(task_id, episode_length_s=0.5), seed=SEED)
+    assert_episodes_equal(a, b)
 
 
 def test_check_env_passes_with_rendering():

@@ -224,7 +224,7 @@ def test_reset_options_fix_the_episode():
     env = make_short("psdse_gym/IEEE14-v0")
     scenario = Scenario.fault_and_trip(4, (4, 5), t_fault_s=0.5, name="mine")
     _, info = env.reset(seed=SEED, options={"scenario": scenario, "load_scale": 1.05})
-    assert info["scenario"] == scenario and info["load_scale"] == 1.05
+    assert "scenario" not in info and info["load_scale"] == 1.05  # no advance notice of the fault
     assert env.unwrapped.engine.scenarios[0] == scenario
     with pytest.raises(ValueError, match=r"unknown reset options \['fault'\]"):
         env.reset(options={"fault": 3})
@@ -329,3 +329,30 @@ def test_too_many_stages_names_the_limit():
     env = DSEEnv(case="wscc9", episode_length_s=0.5, max_stages=2)
     with pytest.raises(PsdseError, match="max_stages"):
         env.reset(seed=SEED, options={"scenario": Scenario.paper_wscc9()})
+
+
+def test_scenario_is_told_only_after_the_episode():
+    env = gym.make("psdse_gym/WSCC9-v0", episode_length_s=0.2)
+    obs, info = env.reset(seed=SEED)
+    assert "scenario" not in info
+    truncated = False
+    while not truncated:
+        _, _, _, truncated, info = env.step(env.unwrapped.model.prior_mean[0])
+        assert ("scenario" in info) == truncated
+    assert info["scenario"] == env.unwrapped.engine.scenarios[0]
+
+
+def test_untelemetered_switching_hides_the_stage_in_obs_and_model():
+    """Neither the stage, the mask nor the model tells that (or where) the network switched."""
+    env = gym.make("psdse_gym/WSCC9-UnknownSwitching-v0")
+    env.reset(seed=SEED, options={"scenario": Scenario.paper_wscc9()})
+    engine = env.unwrapped.engine
+    assert np.all(engine.stage[0] == 0)
+    # Only losses drop channels: the bolted bus 8's angle still arrives during the fault.
+    during = engine.t_s < 1.0 + 2 / 60
+    during &= engine.t_s >= 1.0
+    va8 = engine.layout.names.index("Va@8")
+    assert np.all(engine.mask[0, during, va8] == 1)
+    model = env.unwrapped.model
+    for s in range(1, model.n_stages):
+        np.testing.assert_array_equal(model.y_red[0, s], model.y_red[0, 0])

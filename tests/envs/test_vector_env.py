@@ -37,7 +37,8 @@ def _compare_with_scalar_loop(env_id: str, **kwargs) -> None:
         for key in obs:
             np.testing.assert_array_equal(obs[key][i], s_obs[key], err_msg=key)
         np.testing.assert_array_equal(infos["prior_mean"][i], s_info["prior_mean"])
-        assert infos["scenario"][i] == s_info["scenario"]
+        assert venv.unwrapped.engine.scenarios[i] == scalars[i].unwrapped.engine.scenarios[0]
+        assert "scenario" not in infos and "scenario" not in s_info  # no advance notice of the fault
     # A fixed policy per slot: each episode's prior mean (kept through the autoreset).
     actions = np.stack([info["prior_mean"] for _, info in scalar_out])
     needs_reset = np.zeros(N_ENVS, dtype=bool)
@@ -151,7 +152,7 @@ def test_reset_options_per_slot():
     paper = Scenario.paper_wscc9()
     other = Scenario.fault_and_trip(5, (4, 5), t_fault_s=0.2)
     _, infos = venv.reset(seed=SEED, options={"scenario": [paper, other], "load_scale": [1.0, 0.95]})
-    assert list(infos["scenario"]) == [paper, other]
+    assert venv.engine.scenarios == [paper, other]
     np.testing.assert_array_equal(infos["load_scale"], [1.0, 0.95])
     with pytest.raises(ValueError, match="3 scenarios"):
         venv.reset(options={"scenario": [paper] * 3})
@@ -191,3 +192,13 @@ def test_model_rows_follow_the_episodes():
     scalar.reset(seed=SEED + 1)
     for name in ("y_red", "e_mag_pu", "p_mech_pu", "m", "x_equilibrium", "prior_mean", "process_noise_cov"):
         np.testing.assert_array_equal(getattr(venv.model, name)[1], getattr(scalar.model, name)[0], err_msg=name)
+
+
+def test_make_vec_max_episode_steps_truncates_like_time_limit():
+    venv = gym.make_vec("psdse_gym/WSCC9-v0", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=7)
+    sync = gym.make_vec("psdse_gym/WSCC9-v0", num_envs=2, vectorization_mode="sync", max_episode_steps=7)
+    for envs in (venv, sync):
+        envs.reset(seed=SEED)
+        actions = np.zeros((2, envs.single_action_space.shape[0]))
+        truncated = [envs.step(actions)[3] for _ in range(7)]
+        assert not np.any(truncated[:-1]) and np.all(truncated[-1])
