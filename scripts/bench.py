@@ -465,8 +465,9 @@ def bench_filters(args: BenchArgs) -> Table:
     import numpy as np
 
     import psdse_gym  # noqa: F401  (registers the ids)
-    from baselines import EKF, UKF, FilterpyEKF, FilterpyUKF
-    from baselines.filterpy_ref import episode_view
+    from baselines.ekf import EKF
+    from baselines.filterpy_ref import FilterpyEKF, FilterpyUKF, episode_view
+    from baselines.ukf import UKF
 
     sizes = _FILTERS_QUICK if args.quick else _FILTERS_FULL
     b, t = sizes.n_episodes, sizes.n_reports
@@ -543,8 +544,10 @@ def bench_filters(args: BenchArgs) -> Table:
         "GFLOP counts matmuls 2pqr, Cholesky n^3/3, triangular solves n^2 r and weighted sums; not the model's f/h"
     )
     threads = os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS") or "unset"
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     table.notes.append(
-        f"BLAS threads: OPENBLAS_NUM_THREADS={threads}; on a shared machine set it to 1 for stable small-matrix timings"
+        f"BLAS threads: OPENBLAS_NUM_THREADS={threads}, load average {load} on {os.cpu_count()} CPUs; "
+        "on a shared machine set OPENBLAS_NUM_THREADS=1 for stable small-matrix timings"
     )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")

@@ -88,7 +88,9 @@ def linear_observations(
         mask = rng.random((b, m)) >= drop_prob
         if k == 5:
             mask[:] = False
-        obs.append({"z": np.where(mask, z, 0.0), "mask": mask.astype(np.int8), "stage": stage, "t": np.full((b, 1), k / 60)})
+        obs.append(
+            {"z": np.where(mask, z, 0.0), "mask": mask.astype(np.int8), "stage": stage, "t": np.full((b, 1), k / 60)}
+        )
         previous = stage
     return obs
 

@@ -43,7 +43,9 @@ def test_batch_equals_one_episode_at_a_time(native):
 
 @pytest.mark.parametrize("cls", [EKF, UKF, FilterpyEKF])
 def test_autoreset_rows_restart_from_the_new_prior(cls):
-    envs = gym.make_vec("psdse_gym/WSCC9-v0", num_envs=3, vectorization_mode="vector_entry_point", episode_length_s=0.25)
+    envs = gym.make_vec(
+        "psdse_gym/WSCC9-v0", num_envs=3, vectorization_mode="vector_entry_point", episode_length_s=0.25
+    )
     obs, info = envs.reset(seed=5)
     estimator = cls.from_env(envs)
     action = estimator.reset(obs, info)
