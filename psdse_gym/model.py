@@ -104,6 +104,7 @@ class SystemModel:
         self.prior_cov = np.tile(np.eye(2 * n), (b, 1, 1))
         self.process_noise_cov = np.tile(PROCESS_NOISE_FLOOR * np.eye(2 * n), (b, 1, 1))
         self.measurement_noise_var = layout.sigma**2
+        self._angle_channels = np.flatnonzero(layout.is_angle)
 
     # ------------------------------------------------------------ env side
     def set_episode(
@@ -137,8 +138,11 @@ class SystemModel:
         self.process_noise_cov[row] = np.diag(q)
 
     # ------------------------------------------------------- helpers
-    def _per_episode(self, x: NDArray, stage: NDArray) -> tuple:
-        """Stage-selected arrays shaped to broadcast against ``x (B, [K,] 2n)``."""
+    def _per_episode(self, x: NDArray, stage: NDArray, measurement: bool = False) -> tuple:
+        """Stage-selected arrays shaped to broadcast against ``x (B, [K,] 2n)``.
+
+        The measurement matrices are gathered only when asked for (h, not f).
+        """
         stage = np.asarray(stage, dtype=np.int64).reshape(-1)
         if x.shape[0] != self.batch_size or stage.shape[0] != self.batch_size:
             raise ValueError(
@@ -148,11 +152,12 @@ class SystemModel:
         rows = np.arange(x.shape[0])
         y = self.y_red[rows, stage]
         params = (self.e_mag_pu, self.p_mech_pu, self.m, self.d_pu)
-        mats = self.mats.take((rows, stage))
+        mats = self.mats.take((rows, stage)) if measurement else None
         if x.ndim == 3:
             y = y[:, None]
             params = tuple(p[:, None] for p in params)
-            mats = MeasurementMatrices(*(a[:, None] for a in (mats.v_pmu, mats.v_term, mats.y_term, mats.i_branch)))
+            if measurement:
+                mats = MeasurementMatrices(*(a[:, None] for a in (mats.v_pmu, mats.v_term, mats.y_term, mats.i_branch)))
         return y, params, mats
 
     # ------------------------------------------------------- transition
@@ -175,12 +180,12 @@ class SystemModel:
     # ------------------------------------------------------- measurement
     def h(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
         """Noise-free measurements of the states ``x`` in ``stage``, ``(B, [K,] m)``."""
-        _, (e, *_), mats = self._per_episode(x, stage)
+        _, (e, *_), mats = self._per_episode(x, stage, measurement=True)
         return measure(x[..., angle_slice(self.n_machines)], e, mats, self.kinds)
 
     def h_jacobian(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
         """dh/dx ``(B, m, 2n)`` for ``x (B, 2n)``; the speed columns are zero."""
-        _, (e, *_), mats = self._per_episode(x, stage)
+        _, (e, *_), mats = self._per_episode(x, stage, measurement=True)
         jac = np.zeros((*x.shape[:-1], self.n_channels, self.n_states))
         jac[..., : self.n_machines] = measure_jacobian(x[..., angle_slice(self.n_machines)], e, mats, self.kinds)
         return jac
@@ -188,8 +193,10 @@ class SystemModel:
     # ------------------------------------------------------- residuals
     def residual_z(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
         """``a - b`` for measurement vectors, angle channels wrapped to (-pi, pi]."""
-        r = a - b
-        return np.where(self.layout.is_angle, wrap_angle(r), r)
+        r = np.array(a - b, dtype=float)
+        angles = self._angle_channels
+        r[..., angles] = wrap_angle(r[..., angles])
+        return r
 
     def residual_x(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
         """``a - b`` for states, rotor-angle entries wrapped to (-pi, pi]."""
