@@ -37,6 +37,10 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "ukf-symmetric": ("baselines.ukf:UKF", {"sigma_points": "symmetric"}),
     "ekf-filterpy": ("baselines.filterpy_ref:FilterpyEKF", {}),
     "ukf-filterpy": ("baselines.filterpy_ref:FilterpyUKF", {}),
+    "ckf": ("baselines.ckf:CKF", {}),
+    "enkf": ("baselines.enkf:EnKF", {}),
+    "pf": ("baselines.pf:PF", {}),
+    "robust-ukf": ("baselines.robust_ukf:RobustUKF", {}),
 }
 
 EstimatorFactory = Callable[[Any], Any]
@@ -239,8 +243,12 @@ def _score(name: str, runs: Sequence[dict[str, Any]], seed: int) -> EstimatorRes
             pd, po = metrics.angle_and_speed_rmse(errors, where)
             by_phase[label] = {"delta_rad": pd, "delta_deg": float(np.rad2deg(pd)), "omega_rad_s": po}
     lo, hi = metrics.nees_band(d, e)
-    per_report = np.nanmean(nees, axis=0) if np.isfinite(nees).any() else np.full(t, np.nan)
-    in_band = float(np.mean((per_report >= lo) & (per_report <= hi))) if np.isfinite(per_report).any() else float("nan")
+    # Episode-averaged NEES per report; a report where every episode's NEES is NaN (no
+    # covariance, or a diverged filter) counts as outside the band.
+    finite = np.isfinite(nees)
+    count = finite.sum(axis=0)
+    per_report = np.where(count > 0, np.where(finite, nees, 0.0).sum(axis=0) / np.maximum(count, 1), np.nan)
+    in_band = float(np.mean((per_report >= lo) & (per_report <= hi))) if finite.any() else float("nan")
     div = metrics.diverged(errors)
     seconds = sum(r["seconds"] for r in runs)
     calls = sum(r["calls"] for r in runs)

@@ -1,0 +1,41 @@
+"""The leaderboard script still produces every row (estimator) and column (task)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from psdse_gym.envs.tasks import TASKS
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "leaderboard.py"
+
+
+@pytest.fixture(scope="module")
+def leaderboard():
+    spec = importlib.util.spec_from_file_location("leaderboard_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_estimator_and_task_is_on_the_board(leaderboard, tmp_path):
+    estimators = list(leaderboard.DEFAULT_ESTIMATORS)
+    argv = ["--systems", "WSCC9", "--episodes", "1", "--episode-length-s", "0.5", "--out-dir", str(tmp_path)]
+    assert leaderboard.main(argv) == 0
+    markdown = (tmp_path / "leaderboard.md").read_text(encoding="utf-8")
+    header = next(line for line in markdown.splitlines() if line.startswith("| estimator |"))
+    assert [c.strip() for c in header.strip("|").split("|")][1:] == [f"WSCC9-{t}" for t in TASKS]
+    rows = [line.split("|")[1].strip() for line in markdown.splitlines() if line.startswith("| ") and "---" not in line]
+    assert rows[1:] == estimators
+    with (tmp_path / "leaderboard.csv").open(encoding="utf-8") as handle:
+        records = list(csv.DictReader(handle))
+    assert {(r["task"], r["estimator"]) for r in records} == {
+        (TASKS[t].env_id("WSCC9"), e) for t in TASKS for e in estimators
+    }
+    assert (tmp_path / "leaderboard.png").stat().st_size > 0
+    assert "commit" in markdown and "numpy" in markdown  # versions that made it
