@@ -1,0 +1,69 @@
+"""The evaluation harness: same episodes for every estimator, reproducible numbers, provenance."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from baselines.evaluate import ESTIMATORS, estimator_factory, evaluate
+
+ENV = "psdse_gym/WSCC9-Paper-v0"
+SHORT = {"episode_length_s": 1.5}
+
+
+class Frozen:
+    """A trivial estimator: always the prior mean (no covariance)."""
+
+    def __init__(self, env):
+        self.model = env.unwrapped.model
+
+    @classmethod
+    def from_env(cls, env):
+        return cls(env)
+
+    def reset(self, obs, info):
+        return self.model.prior_mean.copy()
+
+    def estimate(self, obs):
+        return self.model.prior_mean.copy()
+
+
+@pytest.fixture(scope="module")
+def result():
+    return evaluate(ENV, {"ekf": estimator_factory("ekf"), "frozen": Frozen.from_env}, episodes=3, seed=5,
+                    batch_size=2, keep_trajectories=True, **SHORT)
+
+
+def test_every_estimator_sees_the_same_episodes(result):
+    truths = {name: t["truths"] for name, t in result.trajectories.items()}
+    np.testing.assert_array_equal(truths["ekf"], truths["frozen"])
+    assert [row["seed"] for row in result.estimators["ekf"].episodes] == [5, 6, 7]
+
+
+def test_the_filter_beats_a_frozen_estimate_and_numbers_are_reproducible(result):
+    ekf, frozen = result.estimators["ekf"], result.estimators["frozen"]
+    assert ekf.rmse_delta_rad < frozen.rmse_delta_rad / 10
+    assert np.isnan(frozen.nees_mean) and np.isfinite(ekf.nees_mean)
+    assert set(ekf.rmse_by_phase) == {"pre-fault", "fault", "post-fault"}
+    again = evaluate(ENV, ["ekf"], episodes=3, seed=5, batch_size=3, **SHORT)  # other chunking, same episodes
+    assert again.estimators["ekf"].rmse_delta_rad == pytest.approx(ekf.rmse_delta_rad, rel=1e-12)
+
+
+def test_results_are_written_with_provenance(result, tmp_path):
+    json_path, csv_path = result.save(tmp_path / "run")
+    data = json.loads(json_path.read_text(encoding="utf-8"))
+    assert data["env_id"] == ENV and data["seed"] == 5 and data["episodes"] == 3
+    assert data["env_kwargs"] == {"episode_length_s": "1.5"}
+    for key in ("psdse_gym_version", "git_commit", "numpy", "scipy", "gymnasium", "python"):
+        assert data["provenance"][key]
+    lines = csv_path.read_text(encoding="utf-8").splitlines()
+    assert len(lines) == 1 + 2 * 3 and "git_commit" in lines[0]
+    assert not list(tmp_path.glob("run/.*"))  # no temporary files left behind
+
+
+def test_unknown_estimator_is_named():
+    with pytest.raises(ValueError, match="unknown estimator 'kalman'"):
+        estimator_factory("kalman")
+    assert {"ekf", "ukf"} <= set(ESTIMATORS)
