@@ -1,0 +1,365 @@
+"""Seeded episode datasets for the learned estimators, drawn from the native vector env.
+
+An `EpisodeDataset` holds E episodes of T reports exactly as an estimator meets them in the
+harness (`baselines.evaluate`): the observation of every report (``z``, ``mask``, ``stage``,
+``t``), the true state it is scored against (taken from the step's ``info["true_state"]``),
+the prior the env gives at reset, and the per-episode *model* arrays of the env's
+`SystemModel` (which differ from the truth on model-error tasks), so a model-based learner
+(KalmanNet) trains on the model it will run with. Episode j of a dataset made from seed s
+is the vector env's sub-env seeded ``s + j``: the same episode the harness scores with
+``evaluate(..., seed=s)``.
+
+Splits are seed ranges (`SeedSplits`): the harness's default evaluation seeds (0, 1, ...)
+form the test range, and training and validation draw from ranges far above it, so a test
+episode is never trained on.
+
+Caches are ``.npz`` files written atomically (a temporary file in the same folder, then a
+rename) with their metadata inside: env id, env kwargs, seeds, the psdse_gym version and
+the dataset format. A cache whose metadata does not match what is asked for (another
+version of the package, above all) is refused with a `DatasetError`, never silently used.
+
+This module needs numpy only (no torch).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+import psdse_gym
+from psdse_gym.errors import PsdseError
+
+logger = logging.getLogger(__name__)
+
+#: Bumped whenever the arrays or the metadata of a cached dataset change meaning.
+DATASET_FORMAT = 1
+#: First seed of each split. The test range starts at the harness's default seed (0), so
+#: ``evaluate(env_id, ..., seed=0)`` scores episodes that no training run has seen.
+TEST_SEED_START = 0
+VALIDATION_SEED_START = 500_000
+TRAIN_SEED_START = 1_000_000
+#: Episodes simulated together while generating a dataset.
+GENERATION_BATCH = 64
+#: Spec keys of a vector env that are not env arguments.
+NON_ENV_KWARGS = frozenset({"num_envs", "vectorization_mode", "render_mode", "max_episode_steps"})
+#: Names of the per-episode arrays of a `SystemModel` stored with a dataset.
+MODEL_ARRAYS = ("y_red", "v_pmu", "v_term", "y_term", "i_branch", "e_mag_pu", "p_mech_pu", "m", "d_pu")
+_MATRICES = ("v_pmu", "v_term", "y_term", "i_branch")
+_EPISODE_ARRAYS = ("seeds", "z", "mask", "stage", "t_s", "x_true", "prior_mean")
+
+
+class DatasetError(PsdseError):
+    """A dataset cache does not match what was asked for, or a split is invalid."""
+
+
+# ---------------------------------------------------------------------- env identity
+def canonical_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, str]:
+    """Env kwargs as ``{name: repr(value)}``, sorted, without the vector-env-only keys.
+
+    The reprs of the env's argument types (frozen dataclasses such as `PMUConfig` and
+    `ModelError`, numbers, strings) are deterministic, so two envs built with the same
+    arguments give the same dict.
+    """
+    return {k: repr(env_kwargs[k]) for k in sorted(env_kwargs) if k not in NON_ENV_KWARGS}
+
+
+def env_identity(env: Any) -> tuple[str | None, dict[str, str]]:
+    """``(env id, canonical kwargs)`` of a Gymnasium env or vector env (from its spec).
+
+    The kwargs are the registered ones plus any given to ``gym.make`` / ``gym.make_vec``.
+    An env built without the registry has no spec: ``(None, {})``.
+    """
+    spec = getattr(env, "spec", None) or getattr(getattr(env, "unwrapped", None), "spec", None)
+    if spec is None:
+        return None, {}
+    return spec.id, canonical_env_kwargs(spec.kwargs or {})
+
+
+def registered_kwargs(env_id: str) -> dict[str, Any]:
+    """The kwargs an id is registered with (what ``gym.make(env_id)`` passes)."""
+    return dict(gym.spec(env_id).kwargs or {})
+
+
+# ---------------------------------------------------------------------- splits
+@dataclass(frozen=True)
+class SeedSplits:
+    """Train, validation and test episodes as disjoint seed ranges."""
+
+    train: range
+    validation: range
+    test: range = field(default_factory=lambda: range(TEST_SEED_START, VALIDATION_SEED_START))
+
+    def __post_init__(self) -> None:
+        named = {"train": self.train, "validation": self.validation, "test": self.test}
+        for name, r in named.items():
+            if r.step != 1 or len(r) < 1 or r.start < 0:
+                raise DatasetError(f"{name} seeds must be a non-empty range of seeds >= 0 with step 1, got {r!r}")
+        items = list(named.items())
+        for i, (a, ra) in enumerate(items):
+            for b, rb in items[i + 1:]:
+                if ra.start < rb.stop and rb.start < ra.stop:
+                    raise DatasetError(f"{a} seeds {ra!r} overlap {b} seeds {rb!r}; splits must be disjoint")
+
+    @classmethod
+    def default(cls, train_episodes: int, validation_episodes: int) -> SeedSplits:
+        """Training from `TRAIN_SEED_START`, validation from `VALIDATION_SEED_START`."""
+        if validation_episodes > TRAIN_SEED_START - VALIDATION_SEED_START:
+            raise DatasetError(f"at most {TRAIN_SEED_START - VALIDATION_SEED_START} validation episodes")
+        return cls(
+            train=range(TRAIN_SEED_START, TRAIN_SEED_START + int(train_episodes)),
+            validation=range(VALIDATION_SEED_START, VALIDATION_SEED_START + int(validation_episodes)),
+        )
+
+
+# ---------------------------------------------------------------------- dataset
+def model_arrays(model: Any, rows: NDArray | slice = slice(None)) -> dict[str, NDArray]:
+    """Copy the per-episode arrays of a `SystemModel` (rows ``rows``) into a dict.
+
+    Keys are `MODEL_ARRAYS`: ``y_red (B, S, n, n)`` and the four measurement matrices
+    ``(B, S, r, n)`` (complex), and the machine constants ``(B, n)`` (float).
+    """
+    out = {"y_red": np.array(model.y_red[rows])}
+    for name in _MATRICES:
+        out[name] = np.array(getattr(model.mats, name)[rows])
+    for name in ("e_mag_pu", "p_mech_pu", "m", "d_pu"):
+        out[name] = np.array(getattr(model, name)[rows], dtype=np.float64)
+    return out
+
+
+def model_structure(model: Any) -> dict[str, Any]:
+    """What a `SystemModel` shares across episodes, as plain types (sizes, layout, step)."""
+    return {
+        "n_machines": int(model.n_machines), "n_channels": int(model.n_channels), "n_stages": int(model.n_stages),
+        "kinds": [str(k) for k in model.kinds], "is_angle": [bool(a) for a in model.layout.is_angle],
+        "sigma": [float(s) for s in model.layout.sigma],
+        "report_interval_s": float(model.report_interval_s), "n_substeps": int(model.n_substeps),
+    }
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeDataset:
+    """E episodes of T reports; see the module docstring.
+
+    Attributes
+    ----------
+    metadata
+        ``format``, ``env_id``, ``env_kwargs`` (canonical reprs), ``seed_start``,
+        ``episodes``, ``psdse_gym_version``, ``structure`` (`model_structure`).
+    seeds
+        ``(E,)`` the seed of each episode.
+    z, mask
+        ``(E, T, m)`` measurements (0 where not delivered) and delivery mask.
+    stage
+        ``(E, T)`` telemetered network stage of each report.
+    t_s
+        ``(E, T)`` report times, s.
+    x_true
+        ``(E, T, 2n)`` true state at each report [delta (rad), omega (rad/s)].
+    prior_mean
+        ``(E, 2n)`` the prior the env gives at reset.
+    model
+        Name -> ``(E, ...)`` per-episode model arrays (`MODEL_ARRAYS`).
+    """
+
+    metadata: dict[str, Any]
+    seeds: NDArray[np.int64]
+    z: NDArray[np.float64]
+    mask: NDArray[np.bool_]
+    stage: NDArray[np.int64]
+    t_s: NDArray[np.float64]
+    x_true: NDArray[np.float64]
+    prior_mean: NDArray[np.float64]
+    model: dict[str, NDArray]
+
+    def __len__(self) -> int:
+        return int(self.z.shape[0])
+
+    @property
+    def n_reports(self) -> int:
+        return int(self.z.shape[1])
+
+    @property
+    def structure(self) -> dict[str, Any]:
+        return self.metadata["structure"]
+
+    def subset(self, index: NDArray | slice | list[int]) -> EpisodeDataset:
+        """The episodes ``index`` (metadata unchanged but for the episode count)."""
+        seeds = self.seeds[index]
+        return EpisodeDataset(
+            metadata={**self.metadata, "episodes": int(np.size(seeds))}, seeds=seeds, z=self.z[index],
+            mask=self.mask[index], stage=self.stage[index], t_s=self.t_s[index], x_true=self.x_true[index],
+            prior_mean=self.prior_mean[index], model={k: v[index] for k, v in self.model.items()},
+        )
+
+    # ------------------------------------------------------------------ disk
+    def save(self, path: str | Path) -> Path:
+        """Write an ``.npz`` with the metadata inside, atomically (temporary file + rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {name: getattr(self, name) for name in _EPISODE_ARRAYS}
+        arrays.update({f"model__{k}": v for k, v in self.model.items()})
+        arrays["metadata_json"] = np.array(json.dumps(self.metadata, sort_keys=True))
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                np.savez(handle, **arrays)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, expect: Mapping[str, Any] | None = None) -> EpisodeDataset:
+        """Read a dataset written by `save`.
+
+        Parameters
+        ----------
+        path
+            The ``.npz`` file.
+        expect
+            Metadata it must have (e.g. `dataset_metadata` of what is asked for); the
+            dataset format and the installed psdse_gym version are always checked.
+
+        Raises
+        ------
+        DatasetError
+            If a metadata entry differs (the message names it and both values).
+        """
+        path = Path(path)
+        with np.load(path, allow_pickle=False) as data:
+            metadata = json.loads(str(data["metadata_json"]))
+            required = {"format": DATASET_FORMAT, "psdse_gym_version": psdse_gym.__version__, **(expect or {})}
+            for key, want in required.items():
+                have = metadata.get(key)
+                if have != want:
+                    raise DatasetError(
+                        f"dataset cache {path} has {key} = {have!r}, but {want!r} is needed; it was made by another "
+                        "version or for another env: delete it (or pass --regenerate-data) to rebuild it"
+                    )
+            fields = {name: data[name] for name in _EPISODE_ARRAYS}
+            model = {k: data[f"model__{k}"] for k in MODEL_ARRAYS}
+        return cls(metadata=metadata, model=model, **fields)
+
+
+def dataset_metadata(env_id: str, env_kwargs: Mapping[str, Any], seeds: range) -> dict[str, Any]:
+    """The identity of a dataset: format, env id and kwargs, seeds, package version."""
+    return {
+        "format": DATASET_FORMAT, "env_id": env_id, "env_kwargs": canonical_env_kwargs(env_kwargs),
+        "seed_start": int(seeds.start), "episodes": len(seeds), "psdse_gym_version": psdse_gym.__version__,
+    }
+
+
+def generate_dataset(
+    env_id: str, seeds: range, env_kwargs: Mapping[str, Any] | None = None, batch_size: int = GENERATION_BATCH,
+    progress: Any = None,
+) -> EpisodeDataset:
+    """Simulate the episodes ``seeds`` of ``env_id`` through the native vector env.
+
+    Parameters
+    ----------
+    env_id
+        A registered id.
+    seeds
+        Episode j has seed ``seeds[j]`` (a contiguous range).
+    env_kwargs
+        Extra arguments for ``gym.make_vec``.
+    batch_size
+        Episodes simulated together (does not change the episodes: each sub-env has its own
+        seeded generator).
+    progress
+        Optional tqdm-like bar, advanced by one per episode.
+    """
+    env_kwargs = dict(env_kwargs or {})
+    if seeds.step != 1 or len(seeds) < 1:
+        raise DatasetError(f"seeds must be a non-empty range with step 1, got {seeds!r}")
+    parts: list[dict[str, NDArray]] = []
+    structure = None
+    for start in range(seeds.start, seeds.stop, batch_size):
+        size = min(batch_size, seeds.stop - start)
+        envs = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point", **env_kwargs)
+        try:
+            parts.append(_record(envs, start))
+            structure = structure or model_structure(envs.unwrapped.model)
+        finally:
+            envs.close()
+        if progress is not None:
+            progress.update(size)
+    stacked = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    metadata = {**dataset_metadata(env_id, {**registered_kwargs(env_id), **env_kwargs}, seeds), "structure": structure}
+    model = {k: stacked.pop(f"model__{k}") for k in MODEL_ARRAYS}
+    return EpisodeDataset(metadata=metadata, model=model, **stacked)
+
+
+def _record(envs: Any, seed: int) -> dict[str, NDArray]:
+    """One batch of episodes: reset with ``seed``, step T times, keep what the harness sees."""
+    obs, _ = envs.reset(seed=seed)
+    model = envs.unwrapped.model
+    b = envs.num_envs
+    n_reports = envs.unwrapped.engine.T
+    out: dict[str, Any] = {f"model__{k}": v for k, v in model_arrays(model).items()}
+    out["seeds"] = np.arange(seed, seed + b, dtype=np.int64)
+    out["prior_mean"] = model.prior_mean.copy()
+    m, d = model.n_channels, model.n_states
+    z, mask = np.empty((b, n_reports, m)), np.empty((b, n_reports, m), dtype=bool)
+    stage, t_s = np.empty((b, n_reports), dtype=np.int64), np.empty((b, n_reports))
+    x_true = np.empty((b, n_reports, d))
+    action = np.zeros((b, d))  # the env's dynamics do not depend on the action
+    for k in range(n_reports):
+        z[:, k] = obs["z"]
+        mask[:, k] = np.asarray(obs["mask"]).astype(bool)
+        stage[:, k] = obs["stage"]
+        t_s[:, k] = np.asarray(obs["t"]).reshape(-1)
+        obs, _, _, _, info = envs.step(action)
+        x_true[:, k] = info["true_state"]
+    out.update(z=z, mask=mask, stage=stage, t_s=t_s, x_true=x_true)
+    return out
+
+
+def cache_path(cache_dir: str | Path, env_id: str, env_kwargs: Mapping[str, Any], seeds: range) -> Path:
+    """File name of a cached dataset: env name, a hash of the extra kwargs, the seed range.
+
+    The package version is not in the name, so a cache from another version is found, and
+    refused by `EpisodeDataset.load`, instead of piling up beside the new one.
+    """
+    extra = canonical_env_kwargs(env_kwargs)
+    digest = hashlib.sha256(json.dumps(extra, sort_keys=True).encode()).hexdigest()[:10]
+    name = env_id.replace("/", "__")
+    return Path(cache_dir) / f"{name}-{digest}-seeds{seeds.start}-{seeds.stop - 1}.npz"
+
+
+def cached_dataset(
+    env_id: str, seeds: range, cache_dir: str | Path | None, env_kwargs: Mapping[str, Any] | None = None,
+    regenerate: bool = False, progress: Any = None,
+) -> EpisodeDataset:
+    """Load the dataset of ``seeds`` from ``cache_dir``, or generate (and cache) it.
+
+    ``cache_dir=None`` generates without caching. A cache that does not match (another
+    psdse_gym version, format, env or seeds) raises `DatasetError` unless ``regenerate``,
+    which rebuilds and overwrites it.
+    """
+    env_kwargs = dict(env_kwargs or {})
+    if cache_dir is None:
+        return generate_dataset(env_id, seeds, env_kwargs, progress=progress)
+    path = cache_path(cache_dir, env_id, env_kwargs, seeds)
+    expect = dataset_metadata(env_id, {**registered_kwargs(env_id), **env_kwargs}, seeds)
+    if path.exists() and not regenerate:
+        logger.info("loading cached dataset %s", path)
+        return EpisodeDataset.load(path, expect=expect)
+    data = generate_dataset(env_id, seeds, env_kwargs, progress=progress)
+    data.save(path)
+    logger.info("wrote dataset cache %s", path)
+    return data
