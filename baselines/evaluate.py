@@ -37,6 +37,9 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "ukf-symmetric": ("baselines.ukf:UKF", {"sigma_points": "symmetric"}),
     "ekf-filterpy": ("baselines.filterpy_ref:FilterpyEKF", {}),
     "ukf-filterpy": ("baselines.filterpy_ref:FilterpyUKF", {}),
+    # torch (baselines/learned); imported only when asked for, with the checkpoint shipped for the env
+    "gru": ("baselines.learned.gru:GRUEstimator", {}),
+    "kalmannet": ("baselines.learned.kalmannet:KalmanNetEstimator", {}),
     "ckf": ("baselines.ckf:CKF", {}),
     "enkf": ("baselines.enkf:EnKF", {}),
     "pf": ("baselines.pf:PF", {}),

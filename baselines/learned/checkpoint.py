@@ -1,0 +1,200 @@
+"""Checkpoints of the learned estimators, and the estimator base that loads them for an env.
+
+A checkpoint is one ``torch.save`` of a dict of plain types and tensors only, so it loads
+with ``torch.load(..., weights_only=True)`` (no pickled code runs)::
+
+    format              CHECKPOINT_FORMAT
+    kind                "gru" or "kalmannet"
+    psdse_gym_version   the package version it was trained with
+    torch_version       informational
+    env_id, env_kwargs  the env it was trained on (canonical kwargs, `data.canonical_env_kwargs`)
+    network             the network's config (structure of the model + hyperparameters)
+    state_dict          weights and normalization buffers
+    epoch, history      last finished epoch (1-based) and one dict of metrics per epoch
+    training            the training arguments and the command line that made it
+    optimizer           (training checkpoints only) the optimizer's state, for --resume
+
+Writes are atomic (a temporary file in the same folder, then a rename). `load_checkpoint`
+refuses, with a `CheckpointError` naming both values, a checkpoint of another format, kind
+or psdse_gym version; `LearnedEstimator.from_env` also refuses one trained on another env
+(id or kwargs) unless ``allow_other_env=True`` (e.g. to score a ``WSCC9-v0`` model on the
+model-error task on purpose), and always one whose model structure (machines, channels,
+stages, report interval) differs from the env's.
+
+Shipped checkpoints live in ``baselines/learned/checkpoints/<EnvName>-<kind>.pt`` (e.g.
+``WSCC9-v0-kalmannet.pt``); `shipped_checkpoint` finds the one of an env.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+import torch
+
+import psdse_gym
+from baselines.base import Estimator, EstimatorError, ModelLike
+from baselines.learned.data import env_identity
+from baselines.learned.torch_model import ModelStructure
+
+#: Bumped whenever the layout of a checkpoint changes.
+CHECKPOINT_FORMAT = 1
+#: Folder of the checkpoints shipped with the package.
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+#: Learned estimator kinds.
+KINDS = ("gru", "kalmannet")
+
+
+class CheckpointError(EstimatorError):
+    """A checkpoint is missing, malformed, or made for another env, version or model."""
+
+
+def shipped_checkpoint(kind: str, env_id: str | None) -> Path:
+    """The shipped checkpoint of ``kind`` for ``env_id``; `CheckpointError` if there is none."""
+    available = sorted(p.name for p in CHECKPOINT_DIR.glob("*.pt"))
+    if env_id is None:
+        raise CheckpointError(
+            "this env has no spec (it was not made with gym.make / gym.make_vec), so no shipped checkpoint can "
+            f"be matched to it; pass checkpoint=PATH. Shipped: {available}"
+        )
+    path = CHECKPOINT_DIR / f"{env_id.split('/')[-1]}-{kind}.pt"
+    if not path.exists():
+        raise CheckpointError(
+            f"no shipped {kind} checkpoint for {env_id} (looked for {path.name}); shipped: {available}. "
+            f"Train one with: python scripts/train.py --model {kind} --env {env_id}, then pass checkpoint=PATH"
+        )
+    return path
+
+
+def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
+    """``torch.save`` ``payload`` to ``path`` atomically (temporary file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(dict(payload), handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]:
+    """Load a checkpoint with ``weights_only=True`` and check its format, kind and version.
+
+    Raises
+    ------
+    CheckpointError
+        If the file is missing or unreadable, or its format, kind (when ``kind`` is given)
+        or psdse_gym version is not this one's.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a corrupt or unsafe file
+        raise CheckpointError(f"checkpoint {path} cannot be read with weights_only=True: {exc}") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        have = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointError(f"checkpoint {path} has format {have!r}; this code reads format {CHECKPOINT_FORMAT}")
+    if kind is not None and ckpt.get("kind") != kind:
+        raise CheckpointError(f"checkpoint {path} holds a {ckpt.get('kind')!r} model, not a {kind!r} one")
+    if ckpt.get("psdse_gym_version") != psdse_gym.__version__:
+        raise CheckpointError(
+            f"checkpoint {path} was trained with psdse_gym {ckpt.get('psdse_gym_version')!r}, but "
+            f"{psdse_gym.__version__!r} is installed; the env may have changed since, so it is refused. "
+            f"Retrain it with: {ckpt.get('training', {}).get('command', 'python scripts/train.py ...')}"
+        )
+    return ckpt
+
+
+def check_env(ckpt: Mapping[str, Any], env_id: str | None, env_kwargs: Mapping[str, str], allow_other_env: bool,
+              where: str = "checkpoint") -> None:
+    """Refuse a checkpoint trained on another env (id or kwargs) unless ``allow_other_env``."""
+    if allow_other_env:
+        return
+    want_id, want_kwargs = ckpt.get("env_id"), dict(ckpt.get("env_kwargs", {}))
+    if env_id != want_id or dict(env_kwargs) != want_kwargs:
+        raise CheckpointError(
+            f"{where} was trained on {want_id} with kwargs {want_kwargs}, but the env is {env_id} with kwargs "
+            f"{dict(env_kwargs)}; pass allow_other_env=True to run it there anyway"
+        )
+
+
+def check_structure(trained: ModelStructure, model: ModelLike, where: str = "checkpoint") -> None:
+    """Refuse a network whose model structure is not the env model's (it could not even run)."""
+    have = ModelStructure.of(model)
+    if have != trained:
+        diff = [
+            f"{name}: trained {getattr(trained, name)!r}, env {getattr(have, name)!r}"
+            for name in trained.__dataclass_fields__ if getattr(trained, name) != getattr(have, name)
+        ]
+        raise CheckpointError(f"{where} does not fit this env's model ({'; '.join(diff)})")
+
+
+def build_network(ckpt: Mapping[str, Any]) -> torch.nn.Module:
+    """The network of a checkpoint, with its weights loaded, in eval mode."""
+    kind = ckpt["kind"]
+    if kind == "gru":
+        from baselines.learned.gru import GRUNet as cls
+    elif kind == "kalmannet":
+        from baselines.learned.kalmannet import KalmanNetNet as cls
+    else:
+        raise CheckpointError(f"unknown learned estimator kind {kind!r}; known: {KINDS}")
+    net = cls.from_config(ckpt["network"])
+    net.load_state_dict(ckpt["state_dict"])
+    return net.eval()
+
+
+class LearnedEstimator(Estimator):
+    """Base of the torch estimators: loads a checkpoint for an env and runs its network.
+
+    Parameters
+    ----------
+    model
+        The env's (live) `SystemModel`.
+    network
+        The trained network (`GRUNet` or `KalmanNetNet`); its ``structure`` must match the model's.
+    checkpoint_path
+        Where it came from (for messages and ``info``).
+
+    Notes
+    -----
+    Inference runs in float64 under ``torch.no_grad()``, with the same step code the network
+    was trained with, so a checkpoint round trip gives the same estimates bit for bit.
+    """
+
+    kind: ClassVar[str] = ""
+
+    def __init__(self, model: ModelLike, network: torch.nn.Module, checkpoint_path: str | None = None):
+        super().__init__(model)
+        check_structure(network.structure, model, where=str(checkpoint_path or "network"))
+        self.network = network.eval()
+        self.checkpoint_path = checkpoint_path
+        self._x = np.zeros((model.batch_size, model.n_states))
+
+    @classmethod
+    def from_env(cls, env: Any, checkpoint: str | Path | None = None, allow_other_env: bool = False,
+                 **kwargs: Any) -> LearnedEstimator:
+        """Build for ``env`` from ``checkpoint`` (default: the shipped one for the env's id).
+
+        ``allow_other_env=True`` runs a checkpoint trained on another env id or kwargs (the
+        model structure must still match).
+        """
+        env_id, env_kwargs = env_identity(env)
+        path = Path(checkpoint) if checkpoint is not None else shipped_checkpoint(cls.kind, env_id)
+        ckpt = load_checkpoint(path, cls.kind)
+        check_env(ckpt, env_id, env_kwargs, allow_other_env, where=f"checkpoint {path}")
+        return cls(env.unwrapped.model, build_network(ckpt), checkpoint_path=str(path), **kwargs)
+
+    def _state(self) -> np.ndarray:
+        return self._x

@@ -1,0 +1,272 @@
+"""A KalmanNet-style hybrid: the model's predict step, a recurrent network for the Kalman gain.
+
+After Revach, Shlezinger, Ni, Escoriza, van Sloun and Eldar, "KalmanNet: Neural network
+aided Kalman filtering for partially known dynamics", IEEE Trans. Signal Processing 70
+(2022) 1532-1547. Per report k (the same timing as the EKF: predict with the network stage
+of the previous report, update with the new one)::
+
+    x^-_k = f(x^+_{k-1}, stage_{k-1})                  the model's RK4 transition (torch)
+    y_k   = mask * wrap(z_k - h(x^-_k, stage_k))       innovation (dropped channels 0)
+    K_k   = diag(s_x) GainNet(features_k) diag(1/sigma)  (2n x m)
+    x^+_k = x^-_k + K_k y_k
+
+No covariance is propagated: the gain comes from a GRU fed with the paper's four features
+(its "architecture 1"), each normalized and passed through asinh (linear near 0,
+logarithmic for the large values of a fault transient):
+
+    F1  observation difference   wrap(z_k - z_{k-1})      / training-set RMS of report-to-report changes
+    F2  innovation               y_k                      / PMU sigma
+    F3  forward update diff.     x^+_{k-1} - x^-_{k-1}    / s_x
+    F4  forward evolution diff.  x^+_{k-1} - x^+_{k-2}    / training-set RMS of true state increments
+
+plus the delivery mask, the one-hot stage, a first-report flag and the saturating report
+count. ``s_x`` (`GAIN_STATE_SCALE`: 1e-3 rad, 1e-2 rad/s, about the error of a good
+estimate) and the PMU sigmas make the network's output a dimensionless gain of order 0.1-1.
+
+Training (`baselines.learned.training`) is end to end through time on the true states, with
+truncated back-propagation through time. Before training, the output layer's bias is set to
+the median normalized gain of the EKF on training episodes and its weights are scaled down
+(`GAIN_INIT_WEIGHT_SCALE`), so the untrained network is already a sensible constant-gain
+filter and training refines a working estimator instead of searching from a random one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+from baselines.base import Report
+from baselines.learned.checkpoint import LearnedEstimator
+from baselines.learned.gru import STEPS_SATURATION, STD_FLOOR
+from baselines.learned.torch_model import DTYPE, ModelStructure, TorchSystemModel, wrap_angle
+
+#: The state scale s_x of the gain's normalization: rad for the angles, rad/s for the speeds.
+GAIN_STATE_SCALE = (1e-3, 1e-2)
+#: Factor on the output layer's initial weights when its bias is set to a known gain.
+GAIN_INIT_WEIGHT_SCALE = 0.1
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanNetCarry:
+    """What the filter carries from report to report (batch of B episodes).
+
+    Attributes
+    ----------
+    x, x_prior
+        ``(B, 2n)`` the last posterior and prior estimates.
+    x_prev
+        ``(B, 2n)`` the posterior before ``x`` (for F4).
+    f3, f4
+        ``(B, 2n)`` update and evolution differences of the previous report (set by `predict`).
+    z_prev, mask_prev
+        ``(B, m)`` the previous report (for F1).
+    hidden
+        ``(B, H)`` the gain GRU's state.
+    steps
+        ``(B,)`` reports processed in the episode.
+    gain
+        ``(B, 2n, m)`` the last gain (physical units).
+    """
+
+    x: torch.Tensor
+    x_prior: torch.Tensor
+    x_prev: torch.Tensor
+    f3: torch.Tensor
+    f4: torch.Tensor
+    z_prev: torch.Tensor
+    mask_prev: torch.Tensor
+    hidden: torch.Tensor
+    steps: torch.Tensor
+    gain: torch.Tensor
+
+    def detach(self) -> KalmanNetCarry:
+        """The same values cut from the autograd graph (truncated back-propagation)."""
+        return KalmanNetCarry(**{k: getattr(self, k).detach() for k in self.__dataclass_fields__})
+
+
+class KalmanNetNet(nn.Module):
+    """The gain network with its feature normalization; the filter steps are its methods.
+
+    Parameters
+    ----------
+    structure
+        The env model's structure (sizes, channel layout, report interval).
+    hidden_size
+        Width of the input layer and of the GRU.
+    """
+
+    kind = "kalmannet"
+
+    def __init__(self, structure: ModelStructure, hidden_size: int = 64):
+        super().__init__()
+        self.structure = structure
+        self.hidden_size = int(hidden_size)
+        n, n2, m, s = structure.n_machines, structure.n_states, structure.n_channels, structure.n_stages
+        self.n_features = 3 * m + 2 * n2 + s + 2
+        scale = torch.tensor([GAIN_STATE_SCALE[0]] * n + [GAIN_STATE_SCALE[1]] * n, dtype=DTYPE)
+        self.register_buffer("sigma", torch.tensor(structure.sigma, dtype=DTYPE), persistent=False)
+        self.register_buffer("gain_state_scale", scale)
+        self.register_buffer("obs_diff_scale", torch.ones(m, dtype=DTYPE))
+        self.register_buffer("state_diff_scale", torch.ones(n2, dtype=DTYPE))
+        self.inp = nn.Linear(self.n_features, self.hidden_size)
+        self.gru = nn.GRUCell(self.hidden_size, self.hidden_size)
+        self.out = nn.Sequential(nn.Linear(self.hidden_size, self.hidden_size), nn.ReLU(),
+                                 nn.Linear(self.hidden_size, n2 * m))
+        self.to(DTYPE)
+
+    # ------------------------------------------------------------ config
+    def config(self) -> dict[str, Any]:
+        return {"structure": self.structure.to_dict(), "hidden_size": self.hidden_size}
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> KalmanNetNet:
+        return cls(ModelStructure.from_dict(config["structure"]), int(config["hidden_size"]))
+
+    # ------------------------------------------------------------ carry
+    def initial_carry(self, prior_mean: torch.Tensor) -> KalmanNetCarry:
+        b, n2, m = prior_mean.shape[0], self.structure.n_states, self.structure.n_channels
+        zeros_x = torch.zeros(b, n2, dtype=DTYPE)
+        return KalmanNetCarry(
+            x=prior_mean.clone(), x_prior=prior_mean.clone(), x_prev=prior_mean.clone(), f3=zeros_x, f4=zeros_x.clone(),
+            z_prev=torch.zeros(b, m, dtype=DTYPE), mask_prev=torch.zeros(b, m, dtype=torch.bool),
+            hidden=torch.zeros(b, self.hidden_size, dtype=DTYPE), steps=torch.zeros(b, dtype=torch.long),
+            gain=torch.zeros(b, n2, m, dtype=DTYPE),
+        )
+
+    def reset_rows(self, carry: KalmanNetCarry, rows: torch.Tensor, prior_mean: torch.Tensor) -> KalmanNetCarry:
+        """The carry with rows ``rows`` (bool ``(B,)``) started afresh from ``prior_mean``."""
+        fresh = self.initial_carry(prior_mean)
+        out = {}
+        for name in carry.__dataclass_fields__:
+            old, new = getattr(carry, name), getattr(fresh, name)
+            out[name] = torch.where(rows.reshape(-1, *([1] * (old.dim() - 1))), new, old)
+        return KalmanNetCarry(**out)
+
+    # ------------------------------------------------------------ filter
+    def predict(self, model: TorchSystemModel, carry: KalmanNetCarry, stage_prev: torch.Tensor) -> KalmanNetCarry:
+        """Time update with the model's f; rows with no report yet keep their prior."""
+        started = (carry.steps > 0)[:, None]
+        twice = (carry.steps > 1)[:, None]
+        f3 = torch.where(started, model.residual_x(carry.x, carry.x_prior), torch.zeros_like(carry.x))
+        f4 = torch.where(twice, model.residual_x(carry.x, carry.x_prev), torch.zeros_like(carry.x))
+        x_prior = torch.where(started, model.f(carry.x, stage_prev), carry.x)
+        return replace(carry, x_prior=x_prior, x_prev=carry.x, f3=f3, f4=f4)
+
+    def gain(self, carry: KalmanNetCarry, innovation: torch.Tensor, obs_diff: torch.Tensor, mask: torch.Tensor,
+             stage: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Kalman gain ``(B, 2n, m)`` (physical units) and the new GRU state."""
+        n2, m = self.structure.n_states, self.structure.n_channels
+        first = (carry.steps == 0).to(DTYPE)[:, None]
+        steps = (torch.clamp(carry.steps, max=STEPS_SATURATION).to(DTYPE) / STEPS_SATURATION)[:, None]
+        feats = torch.cat([
+            torch.asinh(obs_diff / self.obs_diff_scale),
+            torch.asinh(innovation / self.sigma),
+            torch.asinh(carry.f3 / self.gain_state_scale),
+            torch.asinh(carry.f4 / self.state_diff_scale),
+            mask.to(DTYPE),
+            nn.functional.one_hot(stage, self.structure.n_stages).to(DTYPE),
+            first, steps,
+        ], dim=-1)
+        hidden = self.gru(torch.relu(self.inp(feats)), carry.hidden)
+        k_normalized = self.out(hidden).reshape(-1, n2, m)
+        return self.gain_state_scale[:, None] * k_normalized / self.sigma, hidden
+
+    def update(self, model: TorchSystemModel, carry: KalmanNetCarry, z: torch.Tensor, mask: torch.Tensor,
+               stage: torch.Tensor) -> KalmanNetCarry:
+        """Measurement update with the learned gain."""
+        zeros = torch.zeros_like(z)
+        innovation = torch.where(mask, model.residual_z(z, model.h(carry.x_prior, stage)), zeros)
+        both = mask & carry.mask_prev & (carry.steps > 0)[:, None]
+        obs_diff = torch.where(both, model.residual_z(z, carry.z_prev), zeros)
+        gain, hidden = self.gain(carry, innovation, obs_diff, mask, stage)
+        x = carry.x_prior + (gain @ innovation[..., None])[..., 0]
+        return replace(carry, x=x, z_prev=z, mask_prev=mask, hidden=hidden, steps=carry.steps + 1, gain=gain)
+
+    def run(self, model: TorchSystemModel, carry: KalmanNetCarry, z: torch.Tensor, mask: torch.Tensor,
+            stage: torch.Tensor, stage_prev: torch.Tensor) -> tuple[torch.Tensor, KalmanNetCarry]:
+        """Several reports ``(B, L, .)`` in a row; ``stage_prev (B,)`` is the stage before the first.
+
+        Returns the posteriors ``(B, L, 2n)`` and the carry after the last report.
+        """
+        xs = []
+        for k in range(z.shape[1]):
+            carry = self.predict(model, carry, stage_prev)
+            carry = self.update(model, carry, z[:, k], mask[:, k], stage[:, k])
+            stage_prev = stage[:, k]
+            xs.append(carry.x)
+        return torch.stack(xs, dim=1), carry
+
+    # ------------------------------------------------------------ initialization
+    @torch.no_grad()
+    def fit_normalization(self, z: torch.Tensor, mask: torch.Tensor, x_true: torch.Tensor, is_angle: torch.Tensor) -> None:
+        """Feature scales from training episodes ``(E, T, .)``: RMS of report-to-report changes."""
+        n = self.structure.n_machines
+        dz = z[:, 1:] - z[:, :-1]
+        dz = torch.where(is_angle, wrap_angle(dz), dz)
+        both = (mask[:, 1:] & mask[:, :-1]).to(DTYPE)
+        rms = torch.sqrt((both * dz**2).sum(dim=(0, 1)) / both.sum(dim=(0, 1)).clamp(min=1.0))
+        self.obs_diff_scale.copy_(rms.clamp(min=STD_FLOOR))
+        dx = x_true[:, 1:] - x_true[:, :-1]
+        dx = torch.cat([wrap_angle(dx[..., :n]), dx[..., n:]], dim=-1)
+        self.state_diff_scale.copy_(torch.sqrt((dx**2).mean(dim=(0, 1))).clamp(min=STD_FLOOR))
+
+    @torch.no_grad()
+    def set_initial_gain(self, gain: torch.Tensor) -> None:
+        """Make the untrained network output about ``gain`` ``(2n, m)`` (physical units)."""
+        k_normalized = gain * self.sigma / self.gain_state_scale[:, None]
+        last = self.out[-1]
+        last.bias.copy_(k_normalized.reshape(-1))
+        last.weight.mul_(GAIN_INIT_WEIGHT_SCALE)
+
+
+class KalmanNetEstimator(LearnedEstimator):
+    """The KalmanNet-style filter as an `Estimator` (batched; single env = batch of one).
+
+    ``KalmanNetEstimator.from_env(env)`` loads the shipped checkpoint for the env's id;
+    ``from_env(env, checkpoint=PATH)`` another one. The transition and measurement functions
+    are the env model's, through `TorchSystemModel` (its rows refreshed at every restart).
+
+    Attributes
+    ----------
+    x_prior, K
+        The last prediction ``(B, 2n)`` and gain ``(B, 2n, m)``.
+    """
+
+    kind = "kalmannet"
+
+    def __init__(self, model: Any, network: KalmanNetNet, checkpoint_path: str | None = None):
+        super().__init__(model, network, checkpoint_path)
+        self.torch_model = TorchSystemModel.from_system_model(model)
+        self._carry = network.initial_carry(torch.as_tensor(np.array(model.prior_mean), dtype=DTYPE))
+
+    @property
+    def x_prior(self) -> np.ndarray:
+        return self._carry.x_prior.numpy().copy()
+
+    @property
+    def K(self) -> np.ndarray:
+        return self._carry.gain.numpy().copy()
+
+    def _initialize(self, rows: np.ndarray) -> None:
+        rows = np.asarray(rows, dtype=bool)
+        self.torch_model.refresh(self.model, np.flatnonzero(rows))  # the env rewrote these rows
+        prior = np.array(self.model.prior_mean)
+        self._carry = self.network.reset_rows(self._carry, torch.as_tensor(rows), torch.as_tensor(prior, dtype=DTYPE))
+        self._x[rows] = prior[rows]
+
+    @torch.no_grad()
+    def _predict(self, stage: np.ndarray, restart: np.ndarray) -> None:
+        # Restarted rows have steps == 0 and keep their prior (see KalmanNetNet.predict).
+        self._carry = self.network.predict(self.torch_model, self._carry, torch.as_tensor(stage, dtype=torch.long))
+
+    @torch.no_grad()
+    def _update(self, report: Report) -> None:
+        self._carry = self.network.update(
+            self.torch_model, self._carry, torch.as_tensor(report.z, dtype=DTYPE), torch.as_tensor(report.mask),
+            torch.as_tensor(report.stage, dtype=torch.long),
+        )
+        self._x = self._carry.x.numpy().copy()

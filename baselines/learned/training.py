@@ -1,0 +1,292 @@
+"""Training of the learned estimators: loss, epochs, validation, checkpoint payloads.
+
+`Trainer` owns a network, its Adam optimizer and the train / validation datasets. One epoch
+visits the training episodes in a seeded random order (the order of epoch e is drawn from
+``default_rng([seed, e])``, so a resumed run visits them exactly as an uninterrupted one)
+in mini-batches:
+
+* GRU: whole episodes through the GRU (full back-propagation through time, one optimizer
+  step per mini-batch);
+* KalmanNet: the filter runs through each episode, with truncated back-propagation through
+  time: every `TrainConfig.tbptt_steps` reports the loss of the window is back-propagated,
+  the optimizer steps, and the filter's carry is detached before it goes on.
+
+The loss is the mean over reports and states of the squared error, angles wrapped, each
+state scaled by `LOSS_SCALE` (1e-3 rad, 1e-2 rad/s; about the errors of a good filter, so
+angle and speed weigh alike). The learning rate follows a cosine from ``lr`` down to
+``lr * LR_FINAL_FRACTION`` over the configured epochs.
+
+Validation runs the same batched step code the estimators use in the harness on the
+validation episodes and scores it with `psdse_gym.metrics` (pooled RMSE of angles and
+speeds), so its numbers are those `baselines.evaluate` reports on the same seeds;
+`baseline_validation` scores the UKF (or another built-in) there for comparison.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Mapping
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import psdse_gym
+from psdse_gym import metrics
+from baselines.learned.checkpoint import CHECKPOINT_FORMAT, build_network
+from baselines.learned.data import EpisodeDataset, canonical_env_kwargs, registered_kwargs
+from baselines.learned.gru import GRUNet
+from baselines.learned.kalmannet import KalmanNetNet
+from baselines.learned.torch_model import DTYPE, ModelStructure, TorchSystemModel, wrap_angle
+
+logger = logging.getLogger(__name__)
+
+#: Error scales of the loss: rad for angles, rad/s for speeds.
+LOSS_SCALE = (1e-3, 1e-2)
+#: The learning rate ends the cosine schedule at this fraction of its start.
+LR_FINAL_FRACTION = 0.05
+#: Default hidden width per model kind.
+DEFAULT_HIDDEN = {"gru": 128, "kalmannet": 64}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (stored in its checkpoints)."""
+
+    model: str = "kalmannet"
+    """``"gru"`` or ``"kalmannet"``."""
+    env_id: str = "psdse_gym/WSCC9-v0"
+    """Registered env id the episodes come from."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra ``gym.make_vec`` kwargs (JSON types)."""
+    episodes: int = 256
+    """Training episodes (seeds from `baselines.learned.data.TRAIN_SEED_START`)."""
+    validation_episodes: int = 32
+    """Validation episodes (seeds from `baselines.learned.data.VALIDATION_SEED_START`)."""
+    epochs: int = 10
+    """Epochs (passes over the training episodes)."""
+    seed: int = 0
+    """Seed of the weights' initialization and of the episode order."""
+    batch_size: int = 32
+    """Episodes per mini-batch."""
+    lr: float = 1e-3
+    """Initial learning rate (Adam)."""
+    hidden_size: int = 0
+    """Hidden width (0: `DEFAULT_HIDDEN` of the model)."""
+    num_layers: int = 1
+    """GRU layers (GRU model only)."""
+    tbptt_steps: int = 60
+    """Reports per truncated-BPTT window (KalmanNet only)."""
+    grad_clip: float = 1.0
+    """Max global gradient norm."""
+    gain_init_episodes: int = 16
+    """Training episodes whose EKF gains initialize the KalmanNet output (0: no EKF warm start)."""
+
+    def __post_init__(self) -> None:
+        if self.model not in DEFAULT_HIDDEN:
+            raise ValueError(f"model must be one of {sorted(DEFAULT_HIDDEN)}, got {self.model!r}")
+        for name in ("episodes", "validation_episodes", "epochs", "batch_size", "tbptt_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def hidden(self) -> int:
+        return self.hidden_size or DEFAULT_HIDDEN[self.model]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def batch_tensors(data: EpisodeDataset) -> dict[str, Any]:
+    """The dataset as torch tensors, with its `TorchSystemModel`."""
+    structure = ModelStructure.from_dict(data.structure)
+    return {
+        "z": torch.as_tensor(data.z, dtype=DTYPE), "mask": torch.as_tensor(data.mask),
+        "stage": torch.as_tensor(data.stage, dtype=torch.long), "x_true": torch.as_tensor(data.x_true, dtype=DTYPE),
+        "prior_mean": torch.as_tensor(data.prior_mean, dtype=DTYPE),
+        "model": TorchSystemModel(structure, data.model), "structure": structure,
+    }
+
+
+def sequence_loss(x_hat: torch.Tensor, x_true: torch.Tensor) -> torch.Tensor:
+    """Mean squared scaled error (see the module docstring), over every entry of ``(..., 2n)``."""
+    n = x_true.shape[-1] // 2
+    err_delta = wrap_angle(x_hat[..., :n] - x_true[..., :n]) / LOSS_SCALE[0]
+    err_omega = (x_hat[..., n:] - x_true[..., n:]) / LOSS_SCALE[1]
+    return 0.5 * (err_delta.pow(2).mean() + err_omega.pow(2).mean())
+
+
+def ekf_median_gain(env_id: str, env_kwargs: Mapping[str, Any], seeds: range) -> np.ndarray:
+    """Median over episodes and reports of the EKF's gain ``(2n, m)`` on episodes ``seeds``."""
+    from baselines.ekf import EKF
+
+    envs = gym.make_vec(env_id, num_envs=len(seeds), vectorization_mode="vector_entry_point", **dict(env_kwargs))
+    try:
+        obs, info = envs.reset(seed=seeds.start)
+        ekf = EKF.from_env(envs)
+        gains = []
+        for k in range(envs.unwrapped.engine.T):
+            action = ekf.reset(obs, info) if k == 0 else ekf.estimate(obs)
+            gains.append(ekf.K.copy())
+            obs, *_ = envs.step(action)
+    finally:
+        envs.close()
+    return np.median(np.stack(gains, axis=1), axis=(0, 1))
+
+
+def new_network(config: TrainConfig, train: Mapping[str, Any], train_seeds: range) -> torch.nn.Module:
+    """A fresh network for ``config`` with its normalization fitted on the training tensors."""
+    torch.manual_seed(config.seed)
+    structure = train["structure"]
+    if config.model == "gru":
+        net: torch.nn.Module = GRUNet(structure, config.hidden, config.num_layers)
+        net.fit_normalization(train["z"], train["mask"], train["x_true"], train["prior_mean"])
+    else:
+        net = KalmanNetNet(structure, config.hidden)
+        net.fit_normalization(train["z"], train["mask"], train["x_true"], train["model"].is_angle)
+        if config.gain_init_episodes > 0:
+            count = min(config.gain_init_episodes, len(train_seeds))
+            seeds = range(train_seeds.start, train_seeds.start + count)
+            gain = ekf_median_gain(config.env_id, config.env_kwargs, seeds)
+            net.set_initial_gain(torch.as_tensor(gain, dtype=DTYPE))
+    return net
+
+
+def learning_rate(config: TrainConfig, epoch: int) -> float:
+    """Cosine schedule: ``lr`` at epoch 1 down to ``lr * LR_FINAL_FRACTION`` at the last."""
+    progress = 0.0 if config.epochs <= 1 else (epoch - 1) / (config.epochs - 1)
+    low = config.lr * LR_FINAL_FRACTION
+    return low + 0.5 * (config.lr - low) * (1.0 + math.cos(math.pi * progress))
+
+
+class Trainer:
+    """A network, its optimizer and its data; see the module docstring.
+
+    Parameters
+    ----------
+    config
+        The run's `TrainConfig`.
+    train, validation
+        The datasets (episodes of ``config.env_id``).
+    network
+        An existing network (resume); default: `new_network`.
+    optimizer_state
+        Adam's state to continue from (resume).
+    """
+
+    def __init__(self, config: TrainConfig, train: EpisodeDataset, validation: EpisodeDataset,
+                 network: torch.nn.Module | None = None, optimizer_state: Mapping[str, Any] | None = None):
+        self.config = config
+        self.train_data, self.validation_data = train, validation
+        self.train = batch_tensors(train)
+        self.validation = batch_tensors(validation)
+        train_seeds = range(int(train.seeds[0]), int(train.seeds[-1]) + 1)
+        self.network = network if network is not None else new_network(config, self.train, train_seeds)
+        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr)
+        if optimizer_state is not None:
+            self.optimizer.load_state_dict(optimizer_state)
+
+    # ------------------------------------------------------------ running the network
+    def _rollout(self, tensors: Mapping[str, Any], rows: torch.Tensor,
+                 on_window: Callable[[torch.Tensor], None] | None = None) -> torch.Tensor:
+        """Estimates ``(b, T, 2n)`` of episodes ``rows``; ``on_window(loss)`` after each BPTT window."""
+        z, mask, stage = tensors["z"][rows], tensors["mask"][rows], tensors["stage"][rows]
+        prior = tensors["prior_mean"][rows]
+        net = self.network
+        if isinstance(net, GRUNet):
+            x = net.sequence(z, mask, stage, prior)
+            if on_window is not None:
+                on_window(sequence_loss(x, tensors["x_true"][rows]))
+            return x
+        model = tensors["model"].index(rows)
+        carry = net.initial_carry(prior)
+        stage_prev = stage[:, 0]
+        window = self.config.tbptt_steps if on_window is not None else z.shape[1]
+        out = []
+        for start in range(0, z.shape[1], window):
+            stop = min(start + window, z.shape[1])
+            xs, carry = net.run(model, carry, z[:, start:stop], mask[:, start:stop], stage[:, start:stop], stage_prev)
+            if on_window is not None:
+                on_window(sequence_loss(xs, tensors["x_true"][rows, start:stop]))
+                carry = carry.detach()
+                xs = xs.detach()
+            stage_prev = stage[:, stop - 1]
+            out.append(xs)
+        return torch.cat(out, dim=1)
+
+    def train_epoch(self, epoch: int, progress: Any = None) -> float:
+        """One pass over the training episodes (``epoch`` 1-based); returns the mean window loss."""
+        config = self.config
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(config, epoch)
+        self.network.train()
+        order = np.random.default_rng([config.seed, epoch]).permutation(len(self.train_data))
+        losses: list[float] = []
+
+        def step(loss: torch.Tensor) -> None:
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.network.parameters(), config.grad_clip)
+            self.optimizer.step()
+            losses.append(float(loss.detach()))
+
+        for start in range(0, len(order), config.batch_size):
+            rows = torch.as_tensor(order[start:start + config.batch_size])
+            self._rollout(self.train, rows, on_window=step)
+            if progress is not None:
+                progress.update(len(rows))
+        self.network.eval()
+        return float(np.mean(losses))
+
+    @torch.no_grad()
+    def predict(self, tensors: Mapping[str, Any]) -> np.ndarray:
+        """Estimates ``(E, T, 2n)`` of every episode of ``tensors`` (eval mode, no gradients)."""
+        self.network.eval()
+        e = tensors["z"].shape[0]
+        parts = [self._rollout(tensors, torch.arange(s, min(s + self.config.batch_size, e)))
+                 for s in range(0, e, self.config.batch_size)]
+        return torch.cat(parts).numpy()
+
+    def validate(self) -> dict[str, float]:
+        """Loss and RMSE on the validation episodes (the harness's definitions)."""
+        estimates = self.predict(self.validation)
+        errors = metrics.state_errors(estimates, self.validation_data.x_true)
+        delta, omega = metrics.angle_and_speed_rmse(errors)
+        loss = float(sequence_loss(torch.as_tensor(estimates), torch.as_tensor(self.validation_data.x_true)))
+        return {"val_loss": loss, "val_rmse_delta_deg": float(np.rad2deg(delta)), "val_rmse_omega_rad_s": omega}
+
+    # ------------------------------------------------------------ checkpoints
+    def payload(self, epoch: int, history: list[dict[str, Any]], training: Mapping[str, Any],
+                with_optimizer: bool = True) -> dict[str, Any]:
+        """The checkpoint dict (see `baselines.learned.checkpoint`) after ``epoch``."""
+        env_kwargs = {**registered_kwargs(self.config.env_id), **self.config.env_kwargs}
+        out = {
+            "format": CHECKPOINT_FORMAT, "kind": self.config.model, "psdse_gym_version": psdse_gym.__version__,
+            "torch_version": str(torch.__version__), "env_id": self.config.env_id,
+            "env_kwargs": canonical_env_kwargs(env_kwargs), "network": self.network.config(),
+            "state_dict": {k: v.detach().clone() for k, v in self.network.state_dict().items()},
+            "epoch": int(epoch), "history": [dict(h) for h in history],
+            "training": {**dict(training), "config": self.config.to_dict()},
+        }
+        if with_optimizer:
+            out["optimizer"] = self.optimizer.state_dict()
+        return out
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: Mapping[str, Any], train: EpisodeDataset, validation: EpisodeDataset) -> Trainer:
+        """Continue a run from a training checkpoint (network, optimizer, config)."""
+        config = TrainConfig(**ckpt["training"]["config"])
+        return cls(config, train, validation, network=build_network(ckpt), optimizer_state=ckpt.get("optimizer"))
+
+
+def baseline_validation(env_id: str, env_kwargs: Mapping[str, Any], seeds: range, estimator: str = "ukf") -> dict[str, float]:
+    """A built-in estimator's RMSE on the validation episodes (through `baselines.evaluate`)."""
+    from baselines.evaluate import evaluate
+
+    start = time.perf_counter()
+    result = evaluate(env_id, [estimator], episodes=len(seeds), seed=seeds.start, **dict(env_kwargs)).estimators[estimator]
+    logger.info("%s on %d validation episodes took %.1f s", estimator, len(seeds), time.perf_counter() - start)
+    return {"rmse_delta_deg": result.rmse_delta_deg, "rmse_omega_rad_s": result.rmse_omega_rad_s}

@@ -1,0 +1,112 @@
+"""Tests of `baselines.learned.data`: datasets are the harness's episodes, caches are checked.
+
+References: the vector env itself (what `baselines.evaluate` runs), and the metadata a
+cache must carry (env id, kwargs, seeds, package version).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import psdse_gym
+from baselines.learned import data as data_module
+from baselines.learned.data import (
+    DatasetError, EpisodeDataset, SeedSplits, cache_path, cached_dataset, generate_dataset,
+)
+from tiny_helpers import TINY_ENV, TINY_KWARGS
+
+SEEDS = range(1_000_000, 1_000_003)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return generate_dataset(TINY_ENV, SEEDS, TINY_KWARGS, batch_size=2)
+
+
+def test_episodes_are_the_vector_envs_seeded_episodes(small):
+    """Episode j is the sub-env seeded seed + j: same observations and truth as a direct run."""
+    envs = gym.make_vec(TINY_ENV, num_envs=len(SEEDS), vectorization_mode="vector_entry_point", **TINY_KWARGS)
+    obs, _ = envs.reset(seed=SEEDS.start)
+    engine = envs.unwrapped.engine
+    np.testing.assert_array_equal(small.seeds, np.array(SEEDS))
+    np.testing.assert_array_equal(small.x_true, engine.x_true[:, : engine.T])
+    np.testing.assert_array_equal(small.z[:, 0], obs["z"])
+    np.testing.assert_array_equal(small.prior_mean, envs.unwrapped.model.prior_mean)
+    np.testing.assert_array_equal(small.model["e_mag_pu"], envs.unwrapped.model.e_mag_pu)
+    assert small.z.shape == (len(SEEDS), engine.T, envs.unwrapped.model.n_channels)
+    assert small.stage.max() > 0  # the tiny episodes cross the fault
+
+
+def test_generation_does_not_depend_on_the_batch(small):
+    other = generate_dataset(TINY_ENV, SEEDS, TINY_KWARGS, batch_size=3)
+    np.testing.assert_array_equal(other.z, small.z)
+    np.testing.assert_array_equal(other.x_true, small.x_true)
+
+
+def test_cache_round_trip_and_metadata(small, tmp_path):
+    path = small.save(tmp_path / "d.npz")
+    loaded = EpisodeDataset.load(path, expect={"env_id": TINY_ENV})
+    for name in ("seeds", "z", "mask", "stage", "t_s", "x_true", "prior_mean"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(small, name))
+    for name, value in small.model.items():
+        np.testing.assert_array_equal(loaded.model[name], value)
+    assert loaded.metadata == small.metadata
+    meta = loaded.metadata
+    assert (meta["env_id"], meta["seed_start"], meta["episodes"]) == (TINY_ENV, SEEDS.start, len(SEEDS))
+    assert meta["psdse_gym_version"] == psdse_gym.__version__
+    assert "episode_length_s" in meta["env_kwargs"]
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
+
+
+def test_cached_dataset_reuses_a_matching_cache(tmp_path):
+    first = cached_dataset(TINY_ENV, range(1_000_000, 1_000_001), tmp_path, TINY_KWARGS)
+    path = cache_path(tmp_path, TINY_ENV, TINY_KWARGS, range(1_000_000, 1_000_001))
+    mtime = path.stat().st_mtime_ns
+    again = cached_dataset(TINY_ENV, range(1_000_000, 1_000_001), tmp_path, TINY_KWARGS)
+    assert path.stat().st_mtime_ns == mtime
+    np.testing.assert_array_equal(again.z, first.z)
+
+
+def test_a_cache_from_another_version_is_refused(small, tmp_path, monkeypatch):
+    seeds = SEEDS
+    path = cache_path(tmp_path, TINY_ENV, TINY_KWARGS, seeds)
+    monkeypatch.setattr(psdse_gym, "__version__", "0.0.0-old")
+    data_module.generate_dataset(TINY_ENV, seeds, TINY_KWARGS).save(path)
+    monkeypatch.undo()
+    with pytest.raises(DatasetError, match="psdse_gym_version"):
+        cached_dataset(TINY_ENV, seeds, tmp_path, TINY_KWARGS)
+    rebuilt = cached_dataset(TINY_ENV, seeds, tmp_path, TINY_KWARGS, regenerate=True)
+    assert rebuilt.metadata["psdse_gym_version"] == psdse_gym.__version__
+    assert EpisodeDataset.load(path).metadata["psdse_gym_version"] == psdse_gym.__version__
+
+
+def test_a_cache_for_other_episodes_is_refused(small, tmp_path):
+    path = small.save(tmp_path / "d.npz")
+    with pytest.raises(DatasetError, match="env_id"):
+        EpisodeDataset.load(path, expect={"env_id": "psdse_gym/WSCC9-v0"})
+    with pytest.raises(DatasetError, match="seed_start"):
+        EpisodeDataset.load(path, expect={"seed_start": 0})
+
+
+def test_subset_keeps_episodes_together(small):
+    part = small.subset([2, 0])
+    np.testing.assert_array_equal(part.seeds, small.seeds[[2, 0]])
+    np.testing.assert_array_equal(part.model["y_red"], small.model["y_red"][[2, 0]])
+    assert len(part) == 2 and part.metadata["episodes"] == 2
+
+
+def test_default_splits_keep_the_harness_seeds_for_testing():
+    splits = SeedSplits.default(100, 10)
+    assert splits.test.start == 0 and 0 not in splits.train and 0 not in splits.validation
+    assert set(splits.train).isdisjoint(splits.validation)
+
+
+def test_overlapping_splits_are_refused():
+    with pytest.raises(DatasetError, match="overlap"):
+        SeedSplits(train=range(10, 20), validation=range(15, 25), test=range(0, 5))
+    with pytest.raises(DatasetError, match="overlap"):
+        SeedSplits(train=range(0, 20), validation=range(30, 35))  # the default test range holds 0..
+    with pytest.raises(DatasetError, match="non-empty"):
+        SeedSplits(train=range(10, 10), validation=range(30, 35), test=range(0, 5))

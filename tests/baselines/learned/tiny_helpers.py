@@ -1,0 +1,43 @@
+"""Sizes and settings of the tiny datasets and networks of the learned-estimator tests."""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: The env of the tiny datasets and its kwargs: 75 reports through the paper's fault at 1 s,
+#: its clearing 2 cycles later (line trip) and a little post-fault swing, so every stage occurs.
+TINY_ENV = "psdse_gym/WSCC9-Paper-v0"
+TINY_LENGTH_S = 1.25
+TINY_KWARGS = {"episode_length_s": TINY_LENGTH_S}
+#: Episodes of the tiny splits (seeds from the default split starts).
+TINY_TRAIN, TINY_VALIDATION = 4, 2
+#: Hidden width of the tiny networks.
+TINY_HIDDEN = 8
+
+
+def tiny_config(model: str, **overrides: Any):
+    """A `TrainConfig` of the tiny sizes (torch needed)."""
+    from baselines.learned.training import TrainConfig
+
+    values = dict(
+        model=model, env_id=TINY_ENV, env_kwargs=dict(TINY_KWARGS), episodes=TINY_TRAIN,
+        validation_episodes=TINY_VALIDATION, epochs=2, seed=0, batch_size=2, hidden_size=TINY_HIDDEN,
+        tbptt_steps=25, gain_init_episodes=2, lr=3e-3,
+    )
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+def run_reports(estimator: Any, envs: Any, obs: dict, info: dict, reports: int, first: bool = True) -> tuple:
+    """Drive ``estimator`` through ``reports`` reports as the harness does.
+
+    Returns ``(estimates (reports, [B,] 2n), obs, info)`` after the last step.
+    """
+    import numpy as np
+
+    estimates = []
+    for k in range(reports):
+        action = estimator.reset(obs, info) if (first and k == 0) else estimator.estimate(obs)
+        estimates.append(np.array(action))
+        obs, _, _, _, info = envs.step(action)
+    return np.stack(estimates), obs, info
