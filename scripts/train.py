@@ -34,7 +34,7 @@ from baselines.learned.training import TrainConfig, Trainer, baseline_validation
 
 @dataclass
 class Args:
-    model: str = field(default="kalmannet", metadata={"help": "gru or kalmannet"})
+    model: str = field(default="kalmannet", metadata={"help": "which estimator", "choices": ["gru", "kalmannet"]})
     env: str = field(default="psdse_gym/WSCC9-v0", metadata={"help": "registered env id"})
     episodes: int = field(default=256, metadata={"help": "training episodes"})
     epochs: int = field(default=10, metadata={"help": "epochs (total, also when resuming)"})
@@ -44,7 +44,7 @@ class Args:
     lr: float = field(default=1e-3, metadata={"help": "initial learning rate (cosine schedule)"})
     hidden_size: int = field(default=0, metadata={"help": "hidden width (0: 128 for gru, 64 for kalmannet)"})
     tbptt_steps: int = field(default=60, metadata={"help": "reports per truncated-BPTT window (kalmannet)"})
-    env_kwargs: str = field(default="{}", metadata={"help": "extra env kwargs as JSON, e.g. '{\"episode_length_s\": 1.0}'"})
+    env_kwargs: str = field(default="{}", metadata={"help": "extra env kwargs as JSON, e.g. {\"episode_length_s\": 1}"})
     name: str = field(default="", metadata={"help": "run name (default: model-env-episodes-seed)"})
     out_dir: str = field(default="runs", metadata={"help": "folder of the runs"})
     cache_dir: str = field(default="runs/datasets", metadata={"help": "dataset cache folder ('' for no cache)"})
@@ -62,7 +62,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
         if isinstance(f.default, bool):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
         else:
-            parser.add_argument(flag, type=type(f.default), default=f.default, help=f.metadata["help"])
+            parser.add_argument(flag, type=type(f.default), default=f.default, help=f.metadata["help"],
+                                choices=f.metadata.get("choices"))
     return Args(**vars(parser.parse_args(argv)))
 
 
@@ -176,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         plot_losses(run_dir / "loss.png", history, name)
         ukf_text = f"  (UKF {ukf['rmse_delta_deg']:.4f} deg, {ukf['rmse_omega_rad_s']:.5f} rad/s)" if ukf else ""
         tqdm.write(f"epoch {epoch}: train {train_loss:.3f}  val {scores['val_loss']:.3f}  "
-                   f"δ {scores['val_rmse_delta_deg']:.4f} deg  Δω {scores['val_rmse_omega_rad_s']:.5f} rad/s{ukf_text}")
+                   f"δ {scores['val_rmse_delta_deg']:.4f} deg  "
+                   f"Δω {scores['val_rmse_omega_rad_s']:.5f} rad/s{ukf_text}")
 
     if args.export:
         best_ckpt = load_checkpoint(best_path if best_path.exists() else last_path, args.model)
@@ -184,11 +186,13 @@ def main(argv: list[str] | None = None) -> int:
         save_checkpoint(args.export, best_ckpt)
         print(f"exported epoch {best_ckpt['epoch']} to {args.export}")
     print()
+    nan = float("nan")
     print(f"{'epoch':>5}  {'val δ (deg)':>11}  {'val Δω (rad/s)':>14}  {'UKF δ (deg)':>11}  {'UKF Δω (rad/s)':>14}")
     for h in history:
-        u_d, u_w = h.get("ukf_rmse_delta_deg"), h.get("ukf_rmse_omega_rad_s")
+        u_d = h.get("ukf_rmse_delta_deg") or nan
+        u_w = h.get("ukf_rmse_omega_rad_s") or nan
         print(f"{h['epoch']:>5}  {h['val_rmse_delta_deg']:>11.4f}  {h['val_rmse_omega_rad_s']:>14.5f}  "
-              f"{(u_d if u_d is not None else float('nan')):>11.4f}  {(u_w if u_w is not None else float('nan')):>14.5f}")
+              f"{u_d:>11.4f}  {u_w:>14.5f}")
     print(f"\nwrote {run_dir}/ (last.pt, best.pt, log.csv, loss.png)")
     return 0
 

@@ -177,7 +177,8 @@ class GRUNet(nn.Module):
             carry = replace(carry, ref=ref, steps=carry.steps + 1)
         return torch.stack(feats, dim=1), torch.stack(refs, dim=1)
 
-    def sequence(self, z: torch.Tensor, mask: torch.Tensor, stage: torch.Tensor, prior_mean: torch.Tensor) -> torch.Tensor:
+    def sequence(self, z: torch.Tensor, mask: torch.Tensor, stage: torch.Tensor,
+                 prior_mean: torch.Tensor) -> torch.Tensor:
         """Estimates ``(E, T, 2n)`` of whole episodes (training and validation)."""
         feats, refs = self.sequence_features(z, mask, stage, prior_mean)
         out, _ = self.gru(torch.relu(self.inp(feats)))

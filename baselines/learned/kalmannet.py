@@ -202,7 +202,8 @@ class KalmanNetNet(nn.Module):
 
     # ------------------------------------------------------------ initialization
     @torch.no_grad()
-    def fit_normalization(self, z: torch.Tensor, mask: torch.Tensor, x_true: torch.Tensor, is_angle: torch.Tensor) -> None:
+    def fit_normalization(self, z: torch.Tensor, mask: torch.Tensor, x_true: torch.Tensor,
+                          is_angle: torch.Tensor) -> None:
         """Feature scales from training episodes ``(E, T, .)``: RMS of report-to-report changes."""
         n = self.structure.n_machines
         dz = z[:, 1:] - z[:, :-1]

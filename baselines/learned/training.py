@@ -282,11 +282,14 @@ class Trainer:
         return cls(config, train, validation, network=build_network(ckpt), optimizer_state=ckpt.get("optimizer"))
 
 
-def baseline_validation(env_id: str, env_kwargs: Mapping[str, Any], seeds: range, estimator: str = "ukf") -> dict[str, float]:
+def baseline_validation(
+    env_id: str, env_kwargs: Mapping[str, Any], seeds: range, estimator: str = "ukf"
+) -> dict[str, float]:
     """A built-in estimator's RMSE on the validation episodes (through `baselines.evaluate`)."""
     from baselines.evaluate import evaluate
 
     start = time.perf_counter()
-    result = evaluate(env_id, [estimator], episodes=len(seeds), seed=seeds.start, **dict(env_kwargs)).estimators[estimator]
+    results = evaluate(env_id, [estimator], episodes=len(seeds), seed=seeds.start, **dict(env_kwargs))
+    result = results.estimators[estimator]
     logger.info("%s on %d validation episodes took %.1f s", estimator, len(seeds), time.perf_counter() - start)
     return {"rmse_delta_deg": result.rmse_delta_deg, "rmse_omega_rad_s": result.rmse_omega_rad_s}

@@ -1,0 +1,41 @@
+"""Tests of the `baselines.learned` package boundary: torch stays where it belongs.
+
+torch is imported only under ``baselines/learned`` (and by scripts): importing
+`psdse_gym`, `baselines`, `baselines.evaluate` or `baselines.learned.data` must not pull it
+in; the harness resolves ``"gru"`` and ``"kalmannet"`` lazily.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+@pytest.mark.parametrize("module", ["psdse_gym", "baselines", "baselines.evaluate", "baselines.learned",
+                                    "baselines.learned.data"])
+def test_importing_does_not_import_torch(module):
+    code = f"import sys, {module}; sys.exit(1 if 'torch' in sys.modules else 0)"
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, f"importing {module} imported torch\n{done.stderr}"
+
+
+def test_the_harness_knows_the_learned_estimators():
+    from baselines.evaluate import ESTIMATORS
+
+    assert ESTIMATORS["gru"][0] == "baselines.learned.gru:GRUEstimator"
+    assert ESTIMATORS["kalmannet"][0] == "baselines.learned.kalmannet:KalmanNetEstimator"
+
+
+def test_lazy_names_resolve():
+    pytest.importorskip("torch")
+    import baselines.learned as learned
+    from baselines.learned.kalmannet import KalmanNetEstimator
+
+    assert learned.KalmanNetEstimator is KalmanNetEstimator
+    with pytest.raises(AttributeError, match="no attribute"):
+        learned.LSTMEstimator  # noqa: B018
