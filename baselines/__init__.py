@@ -1,4 +1,5 @@
-"""Estimators as agents: EKF and UKF (native, batched numpy) and filterpy-backed references.
+"""Estimators as agents: EKF, UKF, CKF, EnKF, PF and a robust UKF (native, batched numpy)
+and filterpy-backed references.
 
 ``EKF.from_env(env)`` builds a filter from ``env.unwrapped.model``; ``reset(obs, info)``
 starts the episodes, ``estimate(obs)`` returns the action. See `baselines.base`.
@@ -7,12 +8,17 @@ starts the episodes, ``estimate(obs)`` returns the action. See `baselines.base`.
 from baselines.base import (
     Estimator, EstimatorError, KalmanEstimator, NoiseSettings, Report, new_diagnostics, read_observation,
 )
+from baselines.ckf import CKF
 from baselines.ekf import EKF
-from baselines.filterpy_ref import FilterpyEKF, FilterpyUKF
+from baselines.enkf import EnKF
+from baselines.filterpy_ref import FilterpyCKF, FilterpyEKF, FilterpyEnKF, FilterpyUKF
+from baselines.pf import PF
+from baselines.robust_ukf import RobustUKF
 from baselines.sigma_points import MerweSigmaPoints, SymmetricSigmaPoints
 from baselines.ukf import UKF
 
 __all__ = [
-    "EKF", "Estimator", "EstimatorError", "FilterpyEKF", "FilterpyUKF", "KalmanEstimator", "MerweSigmaPoints",
-    "NoiseSettings", "Report", "SymmetricSigmaPoints", "UKF", "new_diagnostics", "read_observation",
+    "CKF", "EKF", "EnKF", "Estimator", "EstimatorError", "FilterpyCKF", "FilterpyEKF", "FilterpyEnKF", "FilterpyUKF",
+    "KalmanEstimator", "MerweSigmaPoints", "NoiseSettings", "PF", "Report", "RobustUKF", "SymmetricSigmaPoints", "UKF",
+    "new_diagnostics", "read_observation",
 ]

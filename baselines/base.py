@@ -23,6 +23,7 @@ copy them at construction.
 from __future__ import annotations
 
 import abc
+import logging
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -30,6 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from psdse_gym.errors import PsdseError
+
+logger = logging.getLogger(__name__)
 
 #: Reports with a time stamp at or below this (s) start a new episode.
 RESTART_TIME_S = 1e-9
@@ -113,16 +116,22 @@ def new_diagnostics() -> dict[str, int]:
 
     ``steps``: reports processed; ``restarts``: rows re-initialized inside ``estimate``
     (t = 0); ``skipped_updates``: row updates with no delivered channel (the prediction is
-    the estimate); ``pd_recoveries``: covariances repaired because Cholesky failed.
+    the estimate); ``pd_recoveries``: covariances repaired because Cholesky failed;
+    ``divergences``: rows whose estimate or covariance became non-finite, re-initialized
+    from the prior (the estimate returned for that report is the prior mean).
     """
-    return {"steps": 0, "restarts": 0, "skipped_updates": 0, "pd_recoveries": 0}
+    return {"steps": 0, "restarts": 0, "skipped_updates": 0, "pd_recoveries": 0, "divergences": 0}
 
 
 class Estimator(abc.ABC):
     """An estimation agent over a batch of episodes; see the module docstring.
 
     Subclasses implement `_initialize`, `_predict`, `_update` and `_state`; the public
-    methods `reset` and `estimate` sequence them.
+    methods `reset` and `estimate` sequence them. After every update, a row whose estimate
+    or covariance is not finite is re-initialized from the prior and counted in
+    ``diagnostics["divergences"]``, so one broken episode neither crashes the batch nor
+    poisons the next report. Subclasses with counters of their own extend
+    `_new_diagnostics`.
 
     Attributes
     ----------
@@ -134,7 +143,7 @@ class Estimator(abc.ABC):
 
     def __init__(self, model: ModelLike):
         self.model = model
-        self.diagnostics = new_diagnostics()
+        self.diagnostics = self._new_diagnostics()
         self._stage: NDArray[np.int64] | None = None
         self._batched = True
 
@@ -161,7 +170,7 @@ class Estimator(abc.ABC):
             Estimate of the state at report 0, ``(2n,)`` or ``(B, 2n)``.
         """
         report = self._read(obs)
-        self.diagnostics = new_diagnostics()
+        self.diagnostics = self._new_diagnostics()
         self._initialize(np.ones(self.model.batch_size, dtype=bool))
         self._update(report)
         return self._finish(report)
@@ -207,6 +216,10 @@ class Estimator(abc.ABC):
     def _cov(self) -> NDArray[np.float64] | None:
         return None
 
+    def _new_diagnostics(self) -> dict[str, Any]:
+        """Fresh counters (`new_diagnostics`); subclasses add their own keys."""
+        return new_diagnostics()
+
     # ------------------------------------------------------------ helpers
     def _read(self, obs: dict[str, Any]) -> Report:
         report = read_observation(obs, self.model.batch_size, self.model.n_channels)
@@ -214,11 +227,24 @@ class Estimator(abc.ABC):
         return report
 
     def _finish(self, report: Report) -> NDArray[np.float64]:
+        self._recover_divergence()
         self._stage = report.stage.copy()
         self.diagnostics["steps"] += 1
         self.diagnostics["skipped_updates"] += int(np.sum(~report.mask.any(axis=1)))
         x = self._state().copy()
         return x if report.batched else x[0]
+
+    def _recover_divergence(self) -> None:
+        """Re-initialize (from the prior) and count the rows whose state or covariance is not finite."""
+        finite = np.all(np.isfinite(self._state()), axis=-1)
+        p = self._cov()
+        if p is not None:
+            finite &= np.all(np.isfinite(p), axis=(-2, -1))
+        if not finite.all():
+            diverged = ~finite
+            logger.warning("%d episode(s) diverged (non-finite estimate): re-initialized from the prior", diverged.sum())
+            self._initialize(diverged)
+            self.diagnostics["divergences"] += int(diverged.sum())
 
 
 def _batch_matrix(value: NDArray | None, batch: int, size: int, name: str) -> NDArray[np.float64] | None:

@@ -122,3 +122,53 @@ def cho_solve(chol: NDArray, b: NDArray) -> NDArray[np.float64]:
         triangular solves (see `solve_lower` for why numpy does them).
     """
     return np.linalg.solve(np.swapaxes(chol, -1, -2), solve_lower(chol, b))
+
+
+def square_root_gain(d_x: NDArray, d_z: NDArray, w: NDArray, r: NDArray) -> NDArray[np.float64]:
+    """Kalman gain of a weighted sample (sigma points, ensemble members) without forming S.
+
+    Parameters
+    ----------
+    d_x
+        State deviations of the K samples from their mean, ``(B, K, n)``.
+    d_z
+        Measurement deviations ``(B, K, m)``; zero in channels that did not arrive.
+    w
+        Non-negative sample weights ``(K,)``.
+    r
+        Measurement noise variances (R is diagonal), ``(m,)`` or ``(B, m)``, positive.
+
+    Returns
+    -------
+    NDArray
+        ``K = Pxz S^-1``, ``(B, n, m)``, with ``Pxz = sum w_i dX_i dZ_i^T`` and
+        ``S = sum w_i dZ_i dZ_i^T + diag(r)``. A channel whose ``d_z`` entries are all zero
+        gets a zero column: it adds nothing, as if it were left out.
+
+    Notes
+    -----
+    With ``A = [sqrt(w_i) dZ_i]`` (m x K), ``D = diag(r)^(1/2)`` and ``G = D^-1 A``,
+    ``S = D (I + G G^T) D``, and the push-through identity
+    ``G^T (I + G G^T)^-1 = (I + G^T G)^-1 G^T`` gives::
+
+        K = Xs (I + G^T G)^-1 G^T D^-1,     Xs = [sqrt(w_i) dX_i]   (n x K)
+
+    The matrix factored has eigenvalues >= 1 whichever side is used, so it is always
+    positive definite and well conditioned. The smaller side is factored: K x K for sigma
+    points (K = 2n + 1 < m), m x m for an ensemble larger than the channel count.
+    """
+    sqrt_w = np.sqrt(w)[:, None]
+    sigma_inv = 1.0 / np.sqrt(r)
+    if sigma_inv.ndim == 2:
+        sigma_inv = sigma_inv[:, None, :]  # (B, 1, m): broadcasts over samples and states
+    G = np.swapaxes(d_z * sqrt_w * sigma_inv, -1, -2)  # D^-1 A, (B, m, K)
+    xs = np.swapaxes(d_x * sqrt_w, -1, -2)  # Xs, (B, n, K)
+    g_t = np.swapaxes(G, -1, -2)
+    n_channels, n_samples = G.shape[-2:]
+    if n_samples <= n_channels:
+        M = np.eye(n_samples) + g_t @ G  # I + G^T G
+        m_inv_xst = cho_solve(np.linalg.cholesky(M), np.swapaxes(xs, -1, -2))  # M^-1 Xs^T, (B, K, n)
+        return np.swapaxes(G @ m_inv_xst, -1, -2) * sigma_inv  # Xs M^-1 G^T D^-1
+    M = np.eye(n_channels) + G @ g_t  # I + G G^T
+    m_inv_gxst = cho_solve(np.linalg.cholesky(M), G @ np.swapaxes(xs, -1, -2))  # M^-1 G Xs^T, (B, m, n)
+    return np.swapaxes(m_inv_gxst, -1, -2) * sigma_inv  # Xs G^T M^-1 D^-1

@@ -109,6 +109,10 @@ class SymmetricSigmaPoints:
     ``1 / 2n`` on every point. It is Julier's symmetric set with kappa = 0, i.e. filterpy's
     ``JulierSigmaPoints(n, kappa=0)`` less that set's zero-weight centre point. All weights
     are positive, so its covariances are PSD by construction.
+
+    It is also the third-degree spherical-radial cubature rule of Arasaratnam & Haykin
+    (2009), points ``sqrt(n) (+-e_i)`` mapped through ``L``: the UKF on this set is the
+    cubature Kalman filter (`baselines.ckf.CKF`).
     """
 
     n: int

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.base import EstimatorError, KalmanEstimator, ModelLike, Report
-from baselines.linalg import cho_solve, cholesky_pd, symmetrize
+from baselines.linalg import cho_solve, cholesky_pd, square_root_gain, symmetrize
 from baselines.sigma_points import MerweSigmaPoints, SymmetricSigmaPoints
 
 
@@ -82,8 +82,9 @@ class UKF(KalmanEstimator):
     Gain. With the default weights (all ``Wc_i >= 0``) S is never formed: writing
     ``S = A A^T + D^2`` with ``A = [sqrt(Wc_i) dZ_i]`` (m x K) and ``G = D^-1 A`` gives
     ``K = Xs (I + G^T G)^-1 G^T D^-1`` with ``Xs = [sqrt(Wc_i) dX_i]``, a K x K factorization
-    (K = 2n + 1 points) instead of m x m, of a matrix whose eigenvalues are >= 1. With a
-    negative weight (e.g. ``kappa = 3 - n``) S is formed and factored as written above.
+    (K = 2n + 1 points) instead of m x m, of a matrix whose eigenvalues are >= 1
+    (`baselines.linalg.square_root_gain`, shared with the EnKF). With a negative weight
+    (e.g. ``kappa = 3 - n``) S is formed and factored as written above.
     """
 
     def __init__(
@@ -116,13 +117,14 @@ class UKF(KalmanEstimator):
         self.z_pred = np.zeros((b, m))
         self._mask = np.ones((b, m), dtype=bool)
         self._d_z = np.zeros((b, k, m))
+        self._r_used = np.broadcast_to(self.r_var, (b, m))
 
     @property
     def S(self) -> NDArray[np.float64]:
         """Innovation covariance of the last update ``(B, m, m)`` (missing channels: unit diagonal)."""
         d_z = self._d_z
-        r = np.where(self._mask, self.r_var, 1.0)
-        return symmetrize(_t(d_z * self.points.Wc[:, None]) @ d_z + r[:, None, :] * np.eye(r.shape[-1]))
+        r = np.where(self._mask, self._r_used, 1.0)
+        return symmetrize(_t(d_z * self.points.Wc[:, None]) @ d_z + r[..., None] * np.eye(r.shape[-1]))
 
     def _factor(self, P: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         chol, fixed, repaired = cholesky_pd(P)
@@ -156,24 +158,32 @@ class UKF(KalmanEstimator):
 
         d_x = model.residual_x(X, x[:, None, :])
         y = np.where(mask, model.residual_z(report.z, z_pred), 0.0)
-        r = self.r_var
         p_xz = _t(d_x * wc[:, None]) @ d_z  # sum Wc_i dX_i dZ_i^T, (B, 2n, m)
-
-        if self._square_root_gain:
-            w = np.sqrt(wc)[:, None]
-            sigma_inv = 1.0 / np.sqrt(r)
-            G = _t(d_z * w * sigma_inv)  # D^-1 A, (B, m, K)
-            xs = _t(d_x * w)  # (B, 2n, K)
-            M = np.eye(G.shape[-1]) + _t(G) @ G  # I + G^T G >= I, always PD
-            m_inv_xst = cho_solve(np.linalg.cholesky(M), _t(xs))  # M^-1 Xs^T, (B, K, 2n)
-            K = _t(G @ m_inv_xst) * sigma_inv  # Xs M^-1 G^T D^-1, (B, 2n, m)
-        else:
-            r_eff = np.where(mask, r, 1.0)
-            S = symmetrize(_t(d_z * wc[:, None]) @ d_z + r_eff[:, None, :] * np.eye(r.shape[-1]))
-            chol_s, S = self._factor(S)
-            K = _t(cho_solve(chol_s, _t(p_xz)))  # Pxz S^-1 (S symmetric)
+        K, self._r_used = self._update_gain(d_x, d_z, p_xz, y)
 
         self.x = x + (K @ y[..., None])[..., 0]
         self.P = symmetrize(self.P_prior - K @ _t(p_xz))  # P^- - K S K^T
         self.K, self.y = K, y
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
+
+    def _update_gain(
+        self, d_x: NDArray, d_z: NDArray, p_xz: NDArray, y: NDArray
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The update's gain ``(B, 2n, m)`` and the measurement variances it used ``(B, m)``.
+
+        ``d_x (B, K, 2n)``, ``d_z (B, K, m)``: sigma-point deviations (missing channels
+        zeroed); ``p_xz (B, 2n, m)``: their cross covariance; ``y (B, m)``: the residual. The
+        UKF uses R as given; `baselines.robust_ukf.RobustUKF` reweights it here.
+        """
+        r = np.broadcast_to(self.r_var, y.shape)
+        return self._gain(d_x, d_z, p_xz, r), r
+
+    def _gain(self, d_x: NDArray, d_z: NDArray, p_xz: NDArray, r: NDArray) -> NDArray[np.float64]:
+        """``K = Pxz S^-1``, ``S = sum Wc_i dZ_i dZ_i^T + diag(r)``, for variances ``r (B, m)`` (see Notes)."""
+        wc = self.points.Wc
+        if self._square_root_gain:
+            return square_root_gain(d_x, d_z, wc, r)
+        r_eff = np.where(self._mask, r, 1.0)
+        S = symmetrize(_t(d_z * wc[:, None]) @ d_z + r_eff[..., None] * np.eye(r.shape[-1]))
+        chol_s, S = self._factor(S)
+        return _t(cho_solve(chol_s, _t(p_xz)))  # Pxz S^-1 (S symmetric)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from filter_helpers import env_episode, run_estimator
+from filter_helpers import LinearGaussianModel, env_episode, linear_observations, run_estimator
 
-from baselines import EKF, UKF, EstimatorError, FilterpyEKF, read_observation
+from baselines import CKF, EKF, PF, UKF, EnKF, EstimatorError, FilterpyEKF, RobustUKF, read_observation
 from baselines.filterpy_ref import episode_view
 from psdse_gym.measurements import PMUConfig
 
@@ -19,7 +19,10 @@ N_BATCH = 64
 #: fine: the point is the arithmetic, with random stages, losses and priors per row).
 N_BATCH_REPORTS = 30
 
-NATIVE = {"ekf": (EKF, {}), "ukf": (UKF, {}), "ukf-symmetric": (UKF, {"sigma_points": "symmetric"})}
+NATIVE = {
+    "ekf": (EKF, {}), "ukf": (UKF, {}), "ukf-symmetric": (UKF, {"sigma_points": "symmetric"}),
+    "robust-ukf": (RobustUKF, {}),
+}
 
 
 def _row(obs: dict, b: int) -> dict:
@@ -113,3 +116,44 @@ def test_noise_overrides_are_checked():
     ekf = EKF(model, measurement_noise_cov=np.full(m, 4e-4), initial_cov=np.eye(n))
     np.testing.assert_array_equal(ekf.r_var, np.full(m, 4e-4))
     assert ekf.initial_cov.shape == (4, n, n)
+
+
+
+class _BreakingModel(LinearGaussianModel):
+    """The linear model, whose transition returns NaN for episode 1 while ``broken`` is set."""
+
+    broken = False
+
+    def f(self, x, stage):
+        out = super().f(x, stage)
+        if self.broken:
+            out[1] = np.nan
+        return out
+
+    def f_jacobian(self, x, stage):
+        return self.f(x, stage), self.a[stage].copy()
+
+
+ALL_NATIVE = {
+    **NATIVE, "ckf": (CKF, {}), "enkf": (EnKF, {"ensemble_size": 50}), "pf": (PF, {"n_particles": 200}),
+}
+
+
+@pytest.mark.parametrize("native", ALL_NATIVE.values(), ids=ALL_NATIVE.keys())
+def test_non_finite_row_is_reinitialized_from_the_prior_and_counted(native):
+    cls, options = native
+    rng = np.random.default_rng(2)
+    model = _BreakingModel(rng)
+    observations = linear_observations(model, rng, n_reports=20)
+    estimator = cls(model, **options)
+    run_estimator(estimator, observations[:8])
+    model.broken = True
+    action = estimator.estimate(observations[8])
+    model.broken = False
+    assert estimator.diagnostics["divergences"] == 1
+    assert np.all(np.isfinite(action)) and np.all(np.isfinite(estimator.covariance))
+    if cls not in (EnKF, PF):  # the sampling filters restart from a draw of the prior, not its mean
+        np.testing.assert_array_equal(action[1], model.prior_mean[1])
+    for obs in observations[9:]:
+        estimator.estimate(obs)
+    assert np.all(np.isfinite(estimator.covariance)) and estimator.diagnostics["divergences"] == 1
