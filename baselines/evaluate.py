@@ -35,15 +35,16 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "ekf": ("baselines.ekf:EKF", {}),
     "ukf": ("baselines.ukf:UKF", {}),
     "ukf-symmetric": ("baselines.ukf:UKF", {"sigma_points": "symmetric"}),
+    "ckf": ("baselines.ckf:CKF", {}),
+    "enkf": ("baselines.enkf:EnKF", {}),
+    "pf": ("baselines.pf:PF", {}),
+    "robust-ukf": ("baselines.robust_ukf:RobustUKF", {}),
+    # filterpy-backed references (one filterpy object per episode: slow, for checking)
     "ekf-filterpy": ("baselines.filterpy_ref:FilterpyEKF", {}),
     "ukf-filterpy": ("baselines.filterpy_ref:FilterpyUKF", {}),
     # torch (baselines/learned); imported only when asked for, with the checkpoint shipped for the env
     "gru": ("baselines.learned.gru:GRUEstimator", {}),
     "kalmannet": ("baselines.learned.kalmannet:KalmanNetEstimator", {}),
-    "ckf": ("baselines.ckf:CKF", {}),
-    "enkf": ("baselines.enkf:EnKF", {}),
-    "pf": ("baselines.pf:PF", {}),
-    "robust-ukf": ("baselines.robust_ukf:RobustUKF", {}),
 }
 
 EstimatorFactory = Callable[[Any], Any]

@@ -20,8 +20,12 @@ from pathlib import Path
 from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate, provenance, write_atomic
 from psdse_gym.envs.tasks import SYSTEMS, TASKS
 
-#: Estimators on the board: every built-in except the filterpy references (same numbers as native).
-DEFAULT_ESTIMATORS = tuple(name for name in ESTIMATORS if not name.endswith("-filterpy"))
+#: Estimators on the board: every built-in filter except the filterpy references (same numbers
+#: as native). Learned estimators need a checkpoint trained for the task; add them by name.
+DEFAULT_ESTIMATORS = tuple(
+    name for name, (target, _) in ESTIMATORS.items()
+    if not name.endswith("-filterpy") and not target.startswith("baselines.learned")
+)
 #: Leaderboard seeds start here (apart from anything a learned model trains on).
 LEADERBOARD_SEED = 10_000
 
