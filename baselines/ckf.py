@@ -31,21 +31,24 @@ class CKF(UKF):
 
     Notes
     -----
-    Arasaratnam & Haykin (2009), sec. IV ("CKF: summary"): cubature points
+    Arasaratnam & Haykin (2009), the CKF's summary: cubature points
     ``xi_i = sqrt(n) [I, -I]_i`` of weight ``1 / 2n``. Time update: ``X_i = L^+ xi_i + x^+``,
     ``x^- = mean f(X_i)``, ``P^- = mean f(X_i) f(X_i)^T - x^- x^-^T + Q``. Measurement update:
-    the points are *redrawn* from ``(x^-, P^-)`` (their eq. 38-39: ``P^- = L^- L^-^T``,
+    the points are *redrawn* from ``(x^-, P^-)`` (``P^- = L^- L^-^T``,
     ``X_i = L^- xi_i + x^-``), then ``S``, ``Pxz``, ``K = Pxz S^-1`` and ``P^+ = P^- - K S K^T``.
     The `UKF` does each of these steps, with central instead of raw second moments (the
     same numbers without the cancellation of ``E[X X^T] - x x^T``), angle-safe means and
     the missing-channel and gain handling described there. All weights are positive, so
     every covariance is PSD by construction.
 
-    filterpy's ``CubatureKalmanFilter`` differs in one step: its update reuses the points
+    filterpy's ``CubatureKalmanFilter`` differs in two places. Its update reuses the points
     propagated by ``predict`` instead of redrawing them from ``P^-``, so its ``S`` and
-    ``Pxz`` lack the process noise Q (``S = H (P^- - Q) H^T + R`` on a linear model).
-    `baselines.filterpy_ref.FilterpyCKF` redraws them as the paper does, and then agrees
-    with this filter to round-off.
+    ``Pxz`` lack the process noise Q (``S = H (P^- - Q) H^T + R`` on a linear model); and it
+    takes plain means and differences of the measurement points (its ``z_mean_fn`` is
+    stored but never called), wrong once an angle channel's points straddle +-pi.
+    `baselines.filterpy_ref.FilterpyCKF` redraws the points as the paper does and hands
+    filterpy the angle channels on the branch nearest the report; it then agrees with
+    this filter to round-off.
     """
 
     def __init__(

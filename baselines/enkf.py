@@ -71,7 +71,7 @@ class EnKF(KalmanEstimator):
     Notes
     -----
     Initialization: ``X_i ~ N(x_0, P_0)``. Forecast: ``X_i <- f(X_i) + w_i``, ``w_i ~ N(0, Q)``.
-    Analysis, with ``dX_i = X_i - mean(X)`` and ``dZ_i = h(X_i) - z^`` (Evensen 2003, eq. 27-35)::
+    Analysis, with ``dX_i = X_i - mean(X)`` and ``dZ_i = h(X_i) - z^`` (Evensen 2003)::
 
         Pxz = sum dX_i dZ_i^T / (N - 1),   S = sum dZ_i dZ_i^T / (N - 1) + R
         K = Pxz S^-1,   X_i <- X_i + K (z + v_i - h(X_i)),   v_i ~ N(0, R)

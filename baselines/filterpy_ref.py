@@ -292,7 +292,7 @@ class FilterpyCKF(_ReferenceFilter):
     columns, so z is passed as one and ``residual_z`` works on columns.
 
     One correction to filterpy's formulation. Its ``update`` uses the points that
-    ``predict`` propagated (``sigmas_f``); Arasaratnam & Haykin (2009, eq. 38-39) redraw
+    ``predict`` propagated (``sigmas_f``); Arasaratnam & Haykin (2009) redraw
     them from the predicted ``(x^-, P^-)``, which carries Q. Here ``sigmas_f`` is redrawn
     with filterpy's own ``spherical_radial_sigmas`` after every ``predict`` (and drawn from
     the prior before the first update), which makes filterpy's CKF the paper's.

@@ -24,7 +24,7 @@ from baselines.linalg import cholesky_pd, symmetrize
 DEFAULT_PARTICLES = 1000
 #: Resample when ESS < this share of N (the customary N / 2).
 DEFAULT_RESAMPLE_SHARE = 0.5
-#: Gordon et al.'s (1993) roughening constant K (their Section 3.3).
+#: Gordon et al.'s (1993) roughening constant K.
 DEFAULT_ROUGHENING = 0.2
 #: An update whose ESS is below this (particles) counts as a collapse: fewer than two
 #: particles carry the weight, so the weighted covariance is close to singular.
@@ -79,8 +79,9 @@ class PF(Estimator):
     Attributes
     ----------
     x, P
-        Weighted mean ``(B, 2n)`` and weighted covariance ``(B, 2n, 2n)`` of the particles after
-        the last update (before resampling).
+        Weighted mean ``(B, 2n)`` of the particles after the last update (before resampling),
+        and their weighted covariance ``(B, 2n, 2n)``, plus the roughening kernel's
+        covariance in rows that were resampled (see Notes).
     particles
         ``(B, N, 2n)`` after the last report (resampled rows: after resampling and roughening).
     weights
@@ -124,13 +125,17 @@ class PF(Estimator):
     ``x = X_best + sum w_i wrap(X_i - X_best)`` (angles are circular; the particles lie well
     within pi of each other), and the weighted covariance ``sum w_i dX_i dX_i^T``.
 
-    Roughening (Gordon et al. 1993, sec. 3.3). Resampling copies particles, and with a
+    Roughening (Gordon et al. 1993). Resampling copies particles, and with a
     transition noise as small as Q the copies stay almost equal: the cloud collapses onto
     a few points. After resampling, each particle gets an independent jitter of standard
     deviation ``K E_j N^(-1/d)`` in state j, where ``E_j`` is the spread (max - min) of the
     particles in j before resampling and d = 2n; ``K = 0.2`` is the paper's value. The
     jitter adds variance the posterior does not have; it is the price of keeping the cloud
-    alive, and it is what makes the filter conservative after a resampling.
+    alive, and it is what makes the filter conservative after a resampling. The covariance
+    reported for a resampled row is that of the density the roughened cloud represents,
+    the weighted covariance plus ``diag(sigma_j^2)`` (a kernel density's covariance): when a
+    few particles carry the weight, the weighted covariance alone is near zero while the
+    estimate's error is not, which would report a NEES of 10^10 and more.
 
     Failure modes, counted not hidden. The bootstrap proposal ignores the report. With many
     precise channels (24 on the 9-bus system, 98 on the 39-bus one, sigma 0.01) the
@@ -234,6 +239,7 @@ class PF(Estimator):
             spread = np.ptp(X[resample], axis=1)  # E_j, (R, 2n)
             sigma = self.roughening * spread * self.n_particles ** (-1.0 / model.n_states)
             X[resample] = kept + sigma[:, None, :] * self.rng.standard_normal(kept.shape)
+            self.P[resample] += sigma[:, :, None] ** 2 * np.eye(model.n_states)  # the kernel's spread (see Notes)
             log_w[resample] = 0.0
             w[resample] = 1.0 / self.n_particles
             self.diagnostics["resamples"] += int(resample.sum())

@@ -113,6 +113,10 @@ def test_collapse_is_counted_when_the_likelihood_is_narrow():
     _run(pf, observations)
     assert pf.diagnostics["ess_collapses"] > 0
     assert pf.diagnostics["ess_min"] < ESS_COLLAPSE
+    # A resampled row reports the roughened cloud's covariance, positive definite even
+    # when one particle carried the weight.
+    assert pf.resampled.any()
+    np.linalg.cholesky(pf.P[pf.resampled])
 
 
 def test_roughening_keeps_particles_distinct():
