@@ -233,6 +233,30 @@ def run_episodes(
     }
 
 
+def merge_diagnostics(parts: Sequence[Mapping[str, Any]], weights: Sequence[float]) -> dict[str, float]:
+    """Combine the numeric diagnostics of several batches: counts add up, ``*_min`` / ``*_max``
+    take the extreme, ``*_mean`` is weighted by ``weights`` (the batches' episode-steps)."""
+    out: dict[str, float] = {}
+    total: dict[str, float] = {}
+    for part, weight in zip(parts, weights):
+        for key, value in part.items():
+            if not isinstance(value, (int, float, np.integer, np.floating)):
+                continue
+            value = float(value)
+            if key.endswith("_min"):
+                out[key] = min(out.get(key, np.inf), value)
+            elif key.endswith("_max"):
+                out[key] = max(out.get(key, -np.inf), value)
+            elif key.endswith("_mean"):
+                out[key] = out.get(key, 0.0) + weight * value
+                total[key] = total.get(key, 0.0) + weight
+            else:
+                out[key] = out.get(key, 0.0) + value
+    for key, weight in total.items():
+        out[key] /= weight
+    return out
+
+
 def _score(name: str, runs: Sequence[dict[str, Any]], seed: int) -> EstimatorResult:
     errors = np.concatenate([r["errors"] for r in runs])
     nees = np.concatenate([r["nees"] for r in runs])
@@ -273,11 +297,7 @@ def _score(name: str, runs: Sequence[dict[str, Any]], seed: int) -> EstimatorRes
                 row[f"rmse_delta_deg_{label}"] = float(np.rad2deg(pd))
                 row[f"rmse_omega_rad_s_{label}"] = po
         episodes.append(row)
-    diagnostics: dict[str, Any] = {}
-    for r in runs:
-        for key, value in r["diagnostics"].items():
-            if isinstance(value, (int, float, np.integer, np.floating)):
-                diagnostics[key] = diagnostics.get(key, 0) + value
+    diagnostics = merge_diagnostics([r["diagnostics"] for r in runs], [r["episode_steps"] for r in runs])
     return EstimatorResult(
         name=name, rmse_delta_rad=delta, rmse_delta_deg=float(np.rad2deg(delta)), rmse_omega_rad_s=omega,
         rmse_by_phase=by_phase,

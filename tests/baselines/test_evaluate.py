@@ -67,3 +67,13 @@ def test_unknown_estimator_is_named():
     with pytest.raises(ValueError, match="unknown estimator 'kalman'"):
         estimator_factory("kalman")
     assert {"ekf", "ukf"} <= set(ESTIMATORS)
+
+
+def test_diagnostics_of_batches_are_merged_by_kind():
+    from baselines.evaluate import merge_diagnostics
+
+    merged = merge_diagnostics(
+        [{"resamples": 3, "ess_mean": 10.0, "ess_min": 2.0, "note": "x"}, {"resamples": 1, "ess_mean": 40.0, "ess_min": 5.0}],
+        weights=[3, 1],
+    )
+    assert merged == {"resamples": 4.0, "ess_mean": 17.5, "ess_min": 2.0}
