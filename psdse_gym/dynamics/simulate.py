@@ -336,10 +336,12 @@ def _bus_voltages(system: SwingSystem, delta: NDArray, stage: NDArray[np.int64])
 def simulate(
     case: Case,
     scenario: Scenario | Sequence[Scenario],
-    t_end_s: float = 10.0,
-    dt_s: float = DEFAULT_DT_S,
+    t_end_s: float | None = None,
+    dt_s: float | None = None,
     *,
     power_flow: PowerFlowResult | None = None,
+    t_end: float | None = None,
+    dt: float | None = None,
     **options,
 ) -> Trajectory:
     """Simulate one scenario (unbatched `Trajectory`) or a list of them (batched).
@@ -351,11 +353,19 @@ def simulate(
     scenario
         A `Scenario`, or a sequence of them for a batched run.
     t_end_s, dt_s
-        Duration and step, s; ``t_end_s`` must be a whole number of steps.
+        Duration (default 10 s) and step (default `DEFAULT_DT_S`), s; ``t_end_s`` must be a
+        whole number of steps.
+    t_end, dt
+        The same, spelled as in the design document's example
+        (``simulate(case, scenario, t_end=5.0, dt=1/1920)``); give one spelling, not both.
     **options
         Passed to `simulate_system`: ``method``, ``rtol``, ``atol``, ``record_every``,
         ``bus_voltages``, ``max_angle_from_coi_rad``, ``instability``.
     """
+    if t_end is not None and t_end_s is not None or dt is not None and dt_s is not None:
+        raise SimulationError("give t_end_s or t_end (dt_s or dt), not both")
+    t_end_s = next(v for v in (t_end_s, t_end, 10.0) if v is not None)
+    dt_s = next(v for v in (dt_s, dt, DEFAULT_DT_S) if v is not None)
     power_flow = solve_power_flow(case) if power_flow is None else power_flow
     single = isinstance(scenario, Scenario)
     scenarios = [scenario] if single else list(scenario)

@@ -326,3 +326,17 @@ def test_bad_time_grid_is_a_simulation_error():
         simulate(case, Scenario(), 1.0, 0.01, record_every=3)
     with pytest.raises(SimulationError, match="t_end_s must be positive"):
         simulate(case, Scenario(), 0.0, 0.01)
+
+
+def test_the_design_documents_spelling_of_simulate_works():
+    """DESIGN.md's example: simulate(case, scenario, t_end=5.0, dt=1/1920)."""
+    from psdse_gym.cases import load_case
+    from psdse_gym.dynamics import Scenario, simulate
+    from psdse_gym.errors import SimulationError
+
+    case = load_case("wscc9")
+    a = simulate(case, Scenario.paper_wscc9(), t_end=1.5, dt=1 / 1920)
+    b = simulate(case, Scenario.paper_wscc9(), t_end_s=1.5, dt_s=1 / 1920)
+    np.testing.assert_array_equal(a.delta_rad, b.delta_rad)
+    with pytest.raises(SimulationError, match="not both"):
+        simulate(case, Scenario.paper_wscc9(), 1.5, t_end=1.5)
