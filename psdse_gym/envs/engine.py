@@ -230,10 +230,12 @@ class EpisodeEngine:
         x = np.empty((len(draws), self.T + 1, 2 * self.n))
         x[:, 0] = integrator.x
         omega = speed_slice(self.n)
-        for k in range(self.T):
-            integrator.step(self.config.substeps_per_report)
-            integrator.x[:, omega] += kicks[:, k]
-            x[:, k + 1] = integrator.x
+        # A draw that blows up overflows on its way to inf/NaN: it is rejected below, not warned about.
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(self.T):
+                integrator.step(self.config.substeps_per_report)
+                integrator.x[:, omega] += kicks[:, k]
+                x[:, k + 1] = integrator.x
         finite = np.all(np.isfinite(x), axis=(1, 2))
         spread = np.abs(angle_from_coi(np.where(finite[:, None, None], x, 0.0)[..., angle_slice(self.n)], system.m[:, None]))
         lost = ~finite | (spread.max(axis=(1, 2)) > MAX_ANGLE_FROM_COI_RAD)
@@ -250,10 +252,10 @@ class EpisodeEngine:
         rows = list(rows)
         scenarios = [None] * len(rows) if scenarios is None else list(scenarios)
         load_scales = [None] * len(rows) if load_scales is None else list(load_scales)
-        draws: list[_Draw | None] = [self._draw_one(r, s, l) for r, s, l in zip(rngs, scenarios, load_scales)]
+        draws = [self._draw_one(r, s, l) for r, s, l in zip(rngs, scenarios, load_scales)]
         x_true = np.empty((len(rows), self.T + 1, 2 * self.n))
         pending = list(range(len(rows)))
-        for attempt in range(MAX_DRAWS):
+        for _ in range(MAX_DRAWS):
             x, lost = self._simulate([draws[i] for i in pending])
             for j, i in enumerate(pending):
                 x_true[i] = x[j]
@@ -273,7 +275,10 @@ class EpisodeEngine:
             raise SimulationError(f"no stable episode after {MAX_DRAWS} batches of draws")
         self._finish_reset(rows, rngs, draws, x_true)
 
-    def _finish_reset(self, rows, rngs, draws, x_true) -> None:
+    def _finish_reset(
+        self, rows: list[int], rngs: Sequence[np.random.Generator], draws: list[_Draw], x_true: NDArray
+    ) -> None:
+        """Per slot: model (or its deliberate error), measurement errors, prior, observations."""
         cfg = self.config
         n = self.n
         for i, (row, rng, draw) in enumerate(zip(rows, rngs, draws)):
