@@ -1,0 +1,133 @@
+"""Tests of `baselines.learned.checkpoint`: round trips, refusals, and the shipped checkpoints.
+
+References: the in-memory network a checkpoint was written from (estimates must be equal
+bit for bit after the round trip), and the harness (`baselines.evaluate`) on the shipped
+checkpoints' env.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import psdse_gym  # noqa: E402
+from baselines.evaluate import evaluate  # noqa: E402
+from baselines.learned.checkpoint import (  # noqa: E402
+    CHECKPOINT_DIR, CheckpointError, load_checkpoint, save_checkpoint, shipped_checkpoint,
+)
+from baselines.learned.gru import GRUEstimator  # noqa: E402
+from baselines.learned.kalmannet import KalmanNetEstimator  # noqa: E402
+from tiny_helpers import TINY_ENV, TINY_KWARGS, run_reports  # noqa: E402
+
+ESTIMATOR = {"gru": GRUEstimator, "kalmannet": KalmanNetEstimator}
+SHIPPED_ENV = "psdse_gym/WSCC9-v0"
+#: A sanity bound for the shipped models on their env (the UKF is near 0.05 deg, 0.008 rad/s).
+SHIPPED_MAX_DELTA_DEG = 1.0
+SHIPPED_MAX_OMEGA_RAD_S = 0.2
+SHIPPED_MAX_BYTES = 4 * 2**20
+SEED = 7
+N_ENVS = 2
+REPORTS = 20
+
+
+def _envs(env_id=TINY_ENV, **kwargs):
+    kwargs = {**TINY_KWARGS, **kwargs} if env_id == TINY_ENV else kwargs
+    return gym.make_vec(env_id, num_envs=N_ENVS, vectorization_mode="vector_entry_point", **kwargs)
+
+
+@pytest.fixture
+def saved(tiny_trainer, tmp_path):
+    """``(kind, path)`` of the tiny trainer's checkpoint written to disk."""
+    path = save_checkpoint(tmp_path / "model.pt", tiny_trainer.payload(1, [], {"command": "test"}))
+    return tiny_trainer.config.model, path
+
+
+def test_round_trip_gives_identical_estimates(tiny_trainer, saved):
+    kind, path = saved
+    cls = ESTIMATOR[kind]
+    envs = _envs()
+    obs, info = envs.reset(seed=SEED)
+    direct, *_ = run_reports(cls(envs.unwrapped.model, tiny_trainer.network), envs, obs, info, REPORTS)
+    envs = _envs()
+    obs, info = envs.reset(seed=SEED)
+    loaded, *_ = run_reports(cls.from_env(envs, checkpoint=path), envs, obs, info, REPORTS)
+    np.testing.assert_array_equal(loaded, direct)
+
+
+def test_checkpoint_loads_with_weights_only(saved):
+    _, path = saved
+    ckpt = torch.load(path, weights_only=True)
+    assert ckpt["env_id"] == TINY_ENV and "optimizer" in ckpt
+    assert list(path.parent.iterdir()) == [path]  # the atomic write left no temporary file
+
+
+def test_a_checkpoint_for_another_env_is_refused(saved):
+    kind, path = saved
+    with pytest.raises(CheckpointError, match="trained on psdse_gym/WSCC9-Paper-v0"):
+        ESTIMATOR[kind].from_env(_envs(SHIPPED_ENV), checkpoint=path)
+    with pytest.raises(CheckpointError, match="kwargs"):
+        ESTIMATOR[kind].from_env(_envs(TINY_ENV, process_noise_pu=2e-3), checkpoint=path)
+    # On purpose: same structure, another env.
+    est = ESTIMATOR[kind].from_env(_envs(SHIPPED_ENV), checkpoint=path, allow_other_env=True)
+    assert est.checkpoint_path == str(path)
+
+
+def test_a_checkpoint_for_another_model_structure_is_refused(saved):
+    kind, path = saved
+    with pytest.raises(CheckpointError, match="does not fit"):
+        ESTIMATOR[kind].from_env(_envs(TINY_ENV, pmu={"placement": "generators"}), checkpoint=path,
+                                 allow_other_env=True)
+
+
+def test_a_checkpoint_from_another_version_is_refused(saved, tmp_path):
+    kind, path = saved
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["psdse_gym_version"] = "0.0.0-old"
+    old = save_checkpoint(tmp_path / "old.pt", ckpt)
+    with pytest.raises(CheckpointError, match=r"psdse_gym '0\.0\.0-old'.*Retrain it with: test"):
+        load_checkpoint(old)
+    with pytest.raises(CheckpointError, match="0.0.0-old"):
+        ESTIMATOR[kind].from_env(_envs(), checkpoint=old)
+
+
+def test_other_formats_and_kinds_are_refused(saved, tmp_path):
+    kind, path = saved
+    other = "kalmannet" if kind == "gru" else "gru"
+    with pytest.raises(CheckpointError, match=f"not a '{other}'"):
+        load_checkpoint(path, other)
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["format"] = 999
+    with pytest.raises(CheckpointError, match="format 999"):
+        load_checkpoint(save_checkpoint(tmp_path / "future.pt", ckpt))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_no_shipped_checkpoint_names_the_training_command():
+    with pytest.raises(CheckpointError, match="scripts/train.py --model gru --env psdse_gym/NewEngland39-v0"):
+        shipped_checkpoint("gru", "psdse_gym/NewEngland39-v0")
+
+
+def test_the_wscc9_checkpoints_are_shipped():
+    for kind in sorted(ESTIMATOR):
+        assert shipped_checkpoint(kind, SHIPPED_ENV).exists()
+
+
+@pytest.mark.parametrize("path", sorted(CHECKPOINT_DIR.glob("*.pt")), ids=lambda p: p.name)
+def test_shipped_checkpoint_runs_in_the_harness(path):
+    """Every shipped file loads for its env and runs there (by name, as scripts/evaluate.py does)."""
+    assert path.stat().st_size < SHIPPED_MAX_BYTES
+    env_name, kind = path.stem.rsplit("-", 1)
+    env_id = f"psdse_gym/{env_name}"
+    assert shipped_checkpoint(kind, env_id) == path
+    ckpt = load_checkpoint(path, kind)
+    assert ckpt["env_id"] == env_id and ckpt["psdse_gym_version"] == psdse_gym.__version__
+    assert "optimizer" not in ckpt
+    assert ckpt["training"]["command"].startswith(f"python scripts/train.py --model {kind} --env {env_id}")
+    result = evaluate(env_id, [kind], episodes=N_ENVS, seed=0).estimators[kind]
+    assert result.rmse_delta_deg < SHIPPED_MAX_DELTA_DEG
+    assert result.rmse_omega_rad_s < SHIPPED_MAX_OMEGA_RAD_S
+    assert result.divergence_rate == 0.0
