@@ -11,7 +11,9 @@ with the arithmetic of `psdse_gym.dynamics.simulate.rk4_step`, `psdse_gym.dynami
 and `psdse_gym.measurements.phasors.measure` (equal to them to round-off, ~1e-15), batched and
 differentiable with autograd. Complex quantities are carried as (real, imaginary) pairs of
 real tensors: every operation then has an ordinary real derivative, and no complex autograd
-convention is involved.
+convention is involved. In f the reduced admittance is the real block matrix
+``[[G, -B], [B, G]]`` acting on ``[Re E', Im E']``: one batched product per right-hand side
+instead of four, which halves the time of a training step (f dominates it).
 
 Phasors that are exactly zero (the bus of a bolted fault) have magnitude 0 and angle 0 as in
 numpy; their derivatives are defined as 0 there (``torch.where`` on safe inputs), so a
@@ -122,8 +124,8 @@ class TorchSystemModel:
         As given.
     batch_size
         B.
-    g_red, b_red
-        ``(B, S, n, n)`` real and imaginary parts of the reduced admittance per stage.
+    y_block
+        ``(B, S, 2n, 2n)`` the reduced admittance per stage as ``[[G, -B], [B, G]]``.
     mats
         Name -> (real, imag) ``(B, S, r, n)`` of each measurement matrix.
     e_mag_pu, p_mech_pu, m, d_pu
@@ -134,7 +136,7 @@ class TorchSystemModel:
 
     def __init__(self, structure: ModelStructure, arrays: Mapping[str, np.ndarray]):
         self.structure = structure
-        self.g_red, self.b_red = _split(arrays["y_red"])
+        self.y_block = _block(arrays["y_red"])
         self.mats = {name: _split(arrays[name]) for name in _MATRICES}
         self.e_mag_pu = torch.as_tensor(np.asarray(arrays["e_mag_pu"], dtype=np.float64), dtype=DTYPE)
         self.p_mech_pu = torch.as_tensor(np.asarray(arrays["p_mech_pu"], dtype=np.float64), dtype=DTYPE)
@@ -152,7 +154,7 @@ class TorchSystemModel:
         """The episodes ``rows`` as a new model (tensors indexed, not shared)."""
         out = object.__new__(TorchSystemModel)
         out.structure = self.structure
-        out.g_red, out.b_red = self.g_red[rows], self.b_red[rows]
+        out.y_block = self.y_block[rows]
         out.mats = {name: (re[rows], im[rows]) for name, (re, im) in self.mats.items()}
         for name in ("e_mag_pu", "p_mech_pu", "m", "d_pu"):
             setattr(out, name, getattr(self, name)[rows])
@@ -165,8 +167,7 @@ class TorchSystemModel:
         rows = np.asarray(rows)
         fresh = model_arrays(model, rows)
         index = torch.as_tensor(rows, dtype=torch.long)
-        g, b = _split(fresh["y_red"])
-        self.g_red[index], self.b_red[index] = g, b
+        self.y_block[index] = _block(fresh["y_red"])
         for name in _MATRICES:
             re, im = _split(fresh[name])
             self.mats[name][0][index], self.mats[name][1][index] = re, im
@@ -180,22 +181,22 @@ class TorchSystemModel:
         if stage.shape[0] != self.batch_size:
             raise ValueError(f"stage has {stage.shape[0]} entries for a batch of {self.batch_size} episodes")
         rows = torch.arange(self.batch_size)
-        g, b = self.g_red[rows, stage], self.b_red[rows, stage]
+        y = self.y_block[rows, stage]
         mats = {name: (re[rows, stage], im[rows, stage]) for name, (re, im) in self.mats.items()}
         params = (self.e_mag_pu, self.p_mech_pu, self.m, self.d_pu)
         if ndim == 3:
-            g, b = g[:, None], b[:, None]
+            y = y[:, None]
             mats = {name: (re[:, None], im[:, None]) for name, (re, im) in mats.items()}
             params = tuple(p[:, None] for p in params)
-        return (g, b), mats, params
+        return y, mats, params
 
     # ------------------------------------------------------------ transition
     def f(self, x: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
         """State after one report interval with the network of ``stage``, ``(B, [K,] 2n)``."""
-        (g, b), _, (e, pm, m, d) = self._select(stage, x.dim())
+        y, _, (e, pm, m, d) = self._select(stage, x.dim())
         h = self.structure.dt_s
         for _ in range(self.structure.n_substeps):
-            x = rk4_step(x, h, g, b, e, pm, m, d)
+            x = rk4_step(x, h, y, e, pm, m, d)
         return x
 
     # ------------------------------------------------------------ measurement
@@ -226,31 +227,39 @@ def _apply(a_re: torch.Tensor, a_im: torch.Tensor, e_re: torch.Tensor, e_im: tor
     return u_re, u_im
 
 
+def _block(y_red: np.ndarray) -> torch.Tensor:
+    """``[[G, -B], [B, G]]`` of a complex ``(..., n, n)`` admittance, ``(..., 2n, 2n)``."""
+    g, b = _split(y_red)
+    return torch.cat([torch.cat([g, -b], dim=-1), torch.cat([b, g], dim=-1)], dim=-2)
+
+
 def swing_rhs(
-    x: torch.Tensor, g: torch.Tensor, b: torch.Tensor, e_mag: torch.Tensor, p_mech: torch.Tensor,
-    m: torch.Tensor, d: torch.Tensor,
+    x: torch.Tensor, y_block: torch.Tensor, e_mag: torch.Tensor, p_mech: torch.Tensor, m: torch.Tensor,
+    d: torch.Tensor,
 ) -> torch.Tensor:
     """d x / d t of the swing equations (`psdse_gym.dynamics.swing.swing_rhs`), ``(..., 2n)``.
 
-    ``P_e = Re(E' conj(Y E'))`` with ``E' = |E'| (cos delta + j sin delta)`` and ``Y = G + jB``.
+    ``P_e = Re(E' conj(Y E'))`` with ``E' = |E'| (cos delta + j sin delta)``; ``y_block`` is
+    ``Y = G + jB`` as ``[[G, -B], [B, G]]`` (so ``[Re I, Im I] = y_block [Re E', Im E']``).
     """
     n = x.shape[-1] // 2
     delta, omega = x[..., :n], x[..., n:]
-    e_re, e_im = e_mag * torch.cos(delta), e_mag * torch.sin(delta)
-    i_re, i_im = _apply(g, b, e_re, e_im)
-    p_e = e_re * i_re + e_im * i_im
+    e = torch.cat([e_mag * torch.cos(delta), e_mag * torch.sin(delta)], dim=-1)
+    i = (y_block @ e.unsqueeze(-1)).squeeze(-1)
+    e_times_i = e * i
+    p_e = e_times_i[..., :n] + e_times_i[..., n:]  # Re E' Re I + Im E' Im I
     return torch.cat([omega, (p_mech - p_e - d * omega) / m], dim=-1)
 
 
 def rk4_step(
-    x: torch.Tensor, h: float, g: torch.Tensor, b: torch.Tensor, e_mag: torch.Tensor, p_mech: torch.Tensor,
+    x: torch.Tensor, h: float, y_block: torch.Tensor, e_mag: torch.Tensor, p_mech: torch.Tensor,
     m: torch.Tensor, d: torch.Tensor,
 ) -> torch.Tensor:
     """One classical RK4 step of ``h`` seconds (`psdse_gym.dynamics.simulate.rk4_step`)."""
-    k1 = swing_rhs(x, g, b, e_mag, p_mech, m, d)
-    k2 = swing_rhs(x + (0.5 * h) * k1, g, b, e_mag, p_mech, m, d)
-    k3 = swing_rhs(x + (0.5 * h) * k2, g, b, e_mag, p_mech, m, d)
-    k4 = swing_rhs(x + h * k3, g, b, e_mag, p_mech, m, d)
+    k1 = swing_rhs(x, y_block, e_mag, p_mech, m, d)
+    k2 = swing_rhs(x + (0.5 * h) * k1, y_block, e_mag, p_mech, m, d)
+    k3 = swing_rhs(x + (0.5 * h) * k2, y_block, e_mag, p_mech, m, d)
+    k4 = swing_rhs(x + h * k3, y_block, e_mag, p_mech, m, d)
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
