@@ -17,7 +17,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate, provenance, write_atomic
+from baselines.atomic import atomic_open, write_atomic
+from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate, provenance
 from psdse_gym.envs.tasks import SYSTEMS, TASKS
 
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
@@ -154,10 +155,9 @@ def plot(board: dict[str, dict[str, dict[str, float]]], path: Path) -> None:
     for ax in list(axes.flat)[len(tasks):]:
         ax.axis("off")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=100)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:

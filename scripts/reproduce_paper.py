@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.evaluate import evaluate, write_atomic
+from baselines.atomic import atomic_open, write_atomic
+from baselines.evaluate import evaluate
 
 PAPER_ENVS = ("psdse_gym/WSCC9-Paper-v0", "psdse_gym/NewEngland39-Paper-v0")
 FILTERS = ("ekf", "ukf")
@@ -44,7 +45,8 @@ def plot_episode(env_id: str, name: str, truths: np.ndarray, estimates: np.ndarr
         ax.set_xlabel("t (s)")
     fig.suptitle(f"{env_id.split('/')[-1]}: actual vs {name.upper()}-estimated rotor angle and speed")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=110)
     plt.close(fig)
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from baselines.evaluate import write_atomic
+from baselines.atomic import atomic_open, write_atomic
 from baselines.learned.checkpoint import check_env, load_checkpoint, save_checkpoint
 from baselines.learned.data import SeedSplits, cached_dataset, canonical_env_kwargs, registered_kwargs
 from baselines.learned.training import TrainConfig, Trainer, baseline_validation
@@ -102,10 +102,9 @@ def plot_losses(path: Path, history: list[dict], title: str) -> None:
     ax_delta.legend()
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=90)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:

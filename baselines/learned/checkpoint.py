@@ -27,8 +27,6 @@ Shipped checkpoints live in ``baselines/learned/checkpoints/<EnvName>-<kind>.pt`
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
@@ -36,6 +34,7 @@ import numpy as np
 import torch
 
 import psdse_gym
+from baselines.atomic import atomic_open
 from baselines.base import Estimator, EstimatorError, ModelLike
 from baselines.learned.data import env_identity
 from baselines.learned.torch_model import ModelStructure
@@ -72,18 +71,8 @@ def shipped_checkpoint(kind: str, env_id: str | None) -> Path:
 def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     """``torch.save`` ``payload`` to ``path`` atomically (temporary file + rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(dict(payload), handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "wb") as handle:
+        torch.save(dict(payload), handle)
     return path
 
 

@@ -26,8 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -37,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import psdse_gym
+from baselines.atomic import atomic_open
 from psdse_gym.errors import PsdseError
 
 logger = logging.getLogger(__name__)
@@ -209,17 +208,8 @@ class EpisodeDataset:
         arrays = {name: getattr(self, name) for name in _EPISODE_ARRAYS}
         arrays.update({f"model__{k}": v for k, v in self.model.items()})
         arrays["metadata_json"] = np.array(json.dumps(self.metadata, sort_keys=True))
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                np.savez(handle, **arrays)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_open(path, "wb") as handle:
+            np.savez(handle, **arrays)
         return path
 
     @classmethod
