@@ -69,6 +69,11 @@ class ScenarioSampler:
         split the network (if the bus has none, the fault clears without a trip).
     reject_unstable
         Redraw episodes that lose synchronism.
+    clear_on_report_grid
+        Delay the clearing to the next report time. Below 60 reports/s a clearing after an
+        odd number of cycles would fall between two reports, where a filter that switches
+        networks at reports mis-predicts one interval; this keeps a low-rate task about
+        longer prediction steps only.
     """
 
     load_scale_range: tuple[float, float] = (0.9, 1.1)
@@ -79,6 +84,7 @@ class ScenarioSampler:
     clearing_cycles_range: tuple[int, int] = (2, 6)
     trip_line: bool = True
     reject_unstable: bool = True
+    clear_on_report_grid: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.load_scale_range
@@ -114,6 +120,8 @@ class ScenarioSampler:
         cycles = int(rng.integers(self.clearing_cycles_range[0], self.clearing_cycles_range[1] + 1))
         choice = float(rng.random())
         t_clear = t_fault + cycles / case.f_hz
+        if self.clear_on_report_grid:  # the first report at or after the clearing time
+            t_clear = float(np.ceil(t_clear / report_interval_s - 1e-9) * report_interval_s)
         events: list = [BusFault(bus, t_fault, 0.0 if bolted else 1j * x_fault), FaultClear(t_clear)]
         name = f"fault at bus {bus} ({'bolted' if bolted else f'x={x_fault:.3f} pu'}) at {t_fault:.3f} s, {cycles} cycles"
         if self.trip_line:

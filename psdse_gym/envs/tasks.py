@@ -10,7 +10,8 @@ model, telemetered topology). Ids are ``psdse_gym/<System>-<Task>-v0`` for the s
 task                what it stresses                                            kwargs
 ==================  ==========================================================  =========================================
 Clean               nothing: the reference conditions                           (defaults)
-LowRate             longer prediction steps: 30 reports/s                       pmu.rate_hz=30, substeps_per_report=16
+LowRate             longer prediction steps: 30 reports/s                       pmu.rate_hz=30, substeps_per_report=16,
+                                                                                sampler clears on the report grid
 Sparse              observability: PMUs at generator terminals only             pmu.placement="generators"
 Dropout             missing data: 10 % channel loss in bursts (mean 5 reports)  pmu.dropout_prob=0.1, dropout_burst_reports=5
 BadData             gross errors: 2 % of values off by 20 sigma                 pmu.bad_data_prob=0.02, bad_data_sigmas=20
@@ -25,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from psdse_gym.envs.sampler import ModelError
+from psdse_gym.envs.sampler import ModelError, ScenarioSampler
 from psdse_gym.measurements.config import PMUConfig
 
 #: System prefix of the ids -> case name.
@@ -49,7 +50,10 @@ TASKS: dict[str, Task] = {
     t.name: t
     for t in (
         Task("Clean", "nothing: default noise, correct model, telemetered topology"),
-        Task("LowRate", "longer prediction steps: 30 reports/s", {"pmu": PMUConfig(rate_hz=30), "substeps_per_report": 16}),
+        Task(
+            "LowRate", "longer prediction steps: 30 reports/s (clearing delayed to the next report)",
+            {"pmu": PMUConfig(rate_hz=30), "substeps_per_report": 16, "sampler": ScenarioSampler(clear_on_report_grid=True)},
+        ),
         Task("Sparse", "observability: PMUs at generator terminals only", {"pmu": PMUConfig(placement="generators")}),
         Task(
             "Dropout", "missing data: 10 % channel loss in bursts of 5 reports on average",

@@ -121,3 +121,22 @@ def test_model_error_perturbs_within_its_bounds(ieee39):
     np.testing.assert_array_equal(wrong.branches.x_pu, ieee39.branches.x_pu)
     with pytest.raises(PsdseError, match="load_rel"):
         ModelError(load_rel=-0.1)
+
+
+def test_clearing_can_be_held_to_the_report_grid():
+    import numpy as np
+
+    from psdse_gym.cases import load_case
+    from psdse_gym.dynamics import FaultClear
+    from psdse_gym.envs import ScenarioSampler
+
+    case = load_case("wscc9")
+    interval = 1 / 30
+    on_grid = ScenarioSampler(clearing_cycles_range=(3, 3), clear_on_report_grid=True)
+    free = ScenarioSampler(clearing_cycles_range=(3, 3))
+    for seed in range(5):
+        for sampler, expect_on_grid in ((on_grid, True), (free, False)):
+            scenario, _ = sampler.sample(np.random.default_rng(seed), case, interval)
+            t_clear = next(e.t for e in scenario.events if isinstance(e, FaultClear))
+            reports = t_clear / interval
+            assert (abs(reports - round(reports)) < 1e-9) == expect_on_grid  # 3 cycles = 1.5 reports
