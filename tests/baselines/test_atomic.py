@@ -12,6 +12,7 @@ def test_write_replaces_whole_files(tmp_path):
     write_atomic(path, "first")
     write_atomic(path, "second")
     assert path.read_text(encoding="utf-8") == "second"
+    assert path.stat().st_mode & 0o044  # readable by others, like any file the user writes
     assert [p.name for p in path.parent.iterdir()] == ["out.txt"]
 
 
