@@ -17,11 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.base import KalmanEstimator, ModelLike, Report
-from baselines.linalg import cho_solve, cholesky_pd, symmetrize
+from baselines.linalg import cho_solve, cholesky_pd, mT, symmetrize
 
-
-def _t(a: NDArray) -> NDArray:
-    return np.swapaxes(a, -1, -2)
 
 
 class EKF(KalmanEstimator):
@@ -95,13 +92,13 @@ class EKF(KalmanEstimator):
 
         Missing channels have zero rows and columns except their R entry on the diagonal.
         """
-        return symmetrize(self.H @ self.P_prior @ _t(self.H) + np.diag(self.r_var))
+        return symmetrize(self.H @ self.P_prior @ mT(self.H) + np.diag(self.r_var))
 
     def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
         x_prior, F = self.model.f_jacobian(self.x, stage)
         self.F = F
         self.x_prior = x_prior
-        self.P_prior = symmetrize(F @ self.P @ _t(F) + self.Q)  # L Q L^T = Q: additive noise
+        self.P_prior = symmetrize(F @ self.P @ mT(F) + self.Q)  # L Q L^T = Q: additive noise
         self._keep_restarted(restart)
 
     def _update(self, report: Report) -> None:
@@ -118,13 +115,13 @@ class EKF(KalmanEstimator):
         sigma_inv = 1.0 / np.sqrt(r)
 
         G = (H @ chol_p) * sigma_inv[:, None]  # D^-1 H C, (B, m, 2n)
-        M = np.eye(model.n_states) + _t(G) @ G  # I + G^T G >= I, always PD
+        M = np.eye(model.n_states) + mT(G) @ G  # I + G^T G >= I, always PD
         chol_m = np.linalg.cholesky(M)
-        m_inv_ct = cho_solve(chol_m, _t(chol_p))  # M^-1 C^T
-        K = _t(G @ m_inv_ct) * sigma_inv  # (C M^-1 G^T) D^-1, (B, 2n, m)
+        m_inv_ct = cho_solve(chol_m, mT(chol_p))  # M^-1 C^T
+        K = mT(G @ m_inv_ct) * sigma_inv  # (C M^-1 G^T) D^-1, (B, 2n, m)
 
         i_kh = np.eye(model.n_states) - K @ H
         self.x = x + (K @ y[..., None])[..., 0]
-        self.P = symmetrize(i_kh @ P @ _t(i_kh) + (K * r) @ _t(K))  # Joseph form
+        self.P = symmetrize(i_kh @ P @ mT(i_kh) + (K * r) @ mT(K))  # Joseph form
         self.H, self.K, self.y = H, K, y
         self.x_post, self.P_post = self.x.copy(), self.P.copy()

@@ -13,15 +13,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.base import EstimatorError, KalmanEstimator, ModelLike, Report
-from baselines.linalg import cholesky_pd, square_root_gain, symmetrize
+from baselines.linalg import cholesky_pd, mT, square_root_gain, symmetrize
 
 #: Default ensemble size: sampling error of the gain ~ 1/sqrt(N) = 10 %, and N > 2n + 1 on
 #: every built-in system (2n = 20 on the 39-bus one), so the sample covariance has full rank.
 DEFAULT_ENSEMBLE_SIZE = 100
 
-
-def _t(a: NDArray) -> NDArray:
-    return np.swapaxes(a, -1, -2)
 
 
 def gaussian_draws(rng: np.random.Generator, mean: NDArray, chol: NDArray, size: int) -> NDArray[np.float64]:
@@ -32,7 +29,7 @@ def gaussian_draws(rng: np.random.Generator, mean: NDArray, chol: NDArray, size:
     as ``rng.standard_normal((size, d))``.
     """
     eps = rng.standard_normal((chol.shape[0], size, chol.shape[-1]))
-    return mean[:, None, :] + eps @ _t(chol)
+    return mean[:, None, :] + eps @ mT(chol)
 
 
 class EnKF(KalmanEstimator):
@@ -125,7 +122,7 @@ class EnKF(KalmanEstimator):
         """Mean ``(B, 2n)`` and sample covariance ``(B, 2n, 2n)`` of members ``X (B, N, 2n)``."""
         x = X.mean(axis=1)
         d_x = self.model.residual_x(X, x[:, None, :])
-        return x, symmetrize(_t(d_x) @ d_x / (self.ensemble_size - 1))
+        return x, symmetrize(mT(d_x) @ d_x / (self.ensemble_size - 1))
 
     def _initialize(self, rows: NDArray[np.bool_]) -> None:
         super()._initialize(rows)
@@ -156,7 +153,7 @@ class EnKF(KalmanEstimator):
 
         perturbation = np.sqrt(r) * self.rng.standard_normal(Z.shape)  # v_i ~ N(0, R)
         innovations = np.where(mask[:, None, :], model.residual_z(report.z[:, None, :], Z) + perturbation, 0.0)
-        self.ensemble = X + innovations @ _t(K)
+        self.ensemble = X + innovations @ mT(K)
         self.x, self.P = self._moments(self.ensemble)
         self.sigmas_h, self.z_pred = Z, z_pred
         self.K, self.y = K, np.where(mask, model.residual_z(report.z, z_pred), 0.0)

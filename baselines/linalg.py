@@ -19,6 +19,11 @@ PD_FLOOR_REL = 1e-12
 PD_FLOOR_ABS = 1e-18
 
 
+def mT(a: NDArray) -> NDArray:
+    """Transpose of the last two axes (a stack of matrices), as numpy 2's ``a.mT``."""
+    return np.swapaxes(a, -1, -2)
+
+
 def symmetrize(a: NDArray) -> NDArray[np.float64]:
     """``(A + A^T) / 2`` over the last two axes (removes round-off asymmetry of a covariance)."""
     return 0.5 * (a + np.swapaxes(a, -1, -2))

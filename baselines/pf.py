@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from baselines.base import Estimator, EstimatorError, ModelLike, NoiseSettings, Report
 from baselines.enkf import gaussian_draws
-from baselines.linalg import cholesky_pd, symmetrize
+from baselines.linalg import cholesky_pd, mT, symmetrize
 
 #: Default particle count. The bootstrap proposal ignores the report, so the number needed
 #: grows steeply with the number of informative channels; see the class Notes.
@@ -30,9 +30,6 @@ DEFAULT_ROUGHENING = 0.2
 #: particles carry the weight, so the weighted covariance is close to singular.
 ESS_COLLAPSE = 2.0
 
-
-def _t(a: NDArray) -> NDArray:
-    return np.swapaxes(a, -1, -2)
 
 
 def systematic_resample(weights: NDArray, u: NDArray) -> NDArray[np.int64]:
@@ -227,7 +224,7 @@ class PF(Estimator):
         d_best = model.residual_x(X, best[:, None, :])
         self.x = best + np.einsum("bk,bkn->bn", w, d_best)
         d_x = model.residual_x(X, self.x[:, None, :])
-        self.P = symmetrize(_t(d_x * w[..., None]) @ d_x)
+        self.P = symmetrize(mT(d_x * w[..., None]) @ d_x)
         self.ess = 1.0 / np.sum(w**2, axis=1)
         self._count_ess(self.ess[mask.any(axis=1)])
 

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.base import EstimatorError, ModelLike
-from baselines.linalg import cho_solve
+from baselines.linalg import cho_solve, mT
 from baselines.ukf import UKF
 
 #: Default Huber threshold c (standardized residual). See `RobustUKF` Notes for the choice.
@@ -23,9 +23,6 @@ DEFAULT_HUBER_THRESHOLD = 2.5
 #: Default IRLS reweightings after the nominal (unweighted) pass.
 DEFAULT_IRLS_ITERATIONS = 3
 
-
-def _t(a: NDArray) -> NDArray:
-    return np.swapaxes(a, -1, -2)
 
 
 def huber_weights(u: NDArray, c: float) -> NDArray[np.float64]:
@@ -142,7 +139,7 @@ class RobustUKF(UKF):
         K = self._gain(d_x, d_z, p_xz, r)
         for _ in range(self.iterations):
             dx = K @ y[..., None]  # (B, 2n, 1)
-            fitted = (_t(p_xz) @ cho_solve(chol_p, dx))[..., 0]  # H dx = Pxz^T P^-^-1 dx
+            fitted = (mT(p_xz) @ cho_solve(chol_p, dx))[..., 0]  # H dx = Pxz^T P^-^-1 dx
             u = np.where(mask, (y - fitted) / sigma, 0.0)
             w = huber_weights(u, self.threshold)
             K = self._gain(d_x, d_z, p_xz, r / w)

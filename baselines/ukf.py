@@ -13,12 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.base import EstimatorError, KalmanEstimator, ModelLike, Report
-from baselines.linalg import cho_solve, cholesky_pd, square_root_gain, symmetrize
+from baselines.linalg import cho_solve, cholesky_pd, mT, square_root_gain, symmetrize
 from baselines.sigma_points import MerweSigmaPoints, SymmetricSigmaPoints
 
-
-def _t(a: NDArray) -> NDArray:
-    return np.swapaxes(a, -1, -2)
 
 
 class UKF(KalmanEstimator):
@@ -124,7 +121,7 @@ class UKF(KalmanEstimator):
         """Innovation covariance of the last update ``(B, m, m)`` (missing channels: unit diagonal)."""
         d_z = self._d_z
         r = np.where(self._mask, self._r_used, 1.0)
-        return symmetrize(_t(d_z * self.points.Wc[:, None]) @ d_z + r[..., None] * np.eye(r.shape[-1]))
+        return symmetrize(mT(d_z * self.points.Wc[:, None]) @ d_z + r[..., None] * np.eye(r.shape[-1]))
 
     def _factor(self, P: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         chol, fixed, repaired = cholesky_pd(P)
@@ -138,7 +135,7 @@ class UKF(KalmanEstimator):
         x_prior = np.einsum("k,bkn->bn", wm, X)
         d_x = model.residual_x(X, x_prior[:, None, :])
         self.x_prior = x_prior
-        self.P_prior = symmetrize(_t(d_x * wc[:, None]) @ d_x + self.Q)
+        self.P_prior = symmetrize(mT(d_x * wc[:, None]) @ d_x + self.Q)
         self._keep_restarted(restart)
 
     def _update(self, report: Report) -> None:
@@ -158,11 +155,11 @@ class UKF(KalmanEstimator):
 
         d_x = model.residual_x(X, x[:, None, :])
         y = np.where(mask, model.residual_z(report.z, z_pred), 0.0)
-        p_xz = _t(d_x * wc[:, None]) @ d_z  # sum Wc_i dX_i dZ_i^T, (B, 2n, m)
+        p_xz = mT(d_x * wc[:, None]) @ d_z  # sum Wc_i dX_i dZ_i^T, (B, 2n, m)
         K, self._r_used = self._update_gain(d_x, d_z, p_xz, y)
 
         self.x = x + (K @ y[..., None])[..., 0]
-        self.P = symmetrize(self.P_prior - K @ _t(p_xz))  # P^- - K S K^T
+        self.P = symmetrize(self.P_prior - K @ mT(p_xz))  # P^- - K S K^T
         self.K, self.y = K, y
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
 
@@ -184,6 +181,6 @@ class UKF(KalmanEstimator):
         if self._square_root_gain:
             return square_root_gain(d_x, d_z, wc, r)
         r_eff = np.where(self._mask, r, 1.0)
-        S = symmetrize(_t(d_z * wc[:, None]) @ d_z + r_eff[..., None] * np.eye(r.shape[-1]))
+        S = symmetrize(mT(d_z * wc[:, None]) @ d_z + r_eff[..., None] * np.eye(r.shape[-1]))
         chol_s, S = self._factor(S)
-        return _t(cho_solve(chol_s, _t(p_xz)))  # Pxz S^-1 (S symmetric)
+        return mT(cho_solve(chol_s, mT(p_xz)))  # Pxz S^-1 (S symmetric)
