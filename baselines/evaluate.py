@@ -245,8 +245,7 @@ def _score(name: str, runs: Sequence[dict[str, Any]], seed: int) -> EstimatorRes
     errors = np.concatenate([r["errors"] for r in runs])
     nees = np.concatenate([r["nees"] for r in runs])
     phases = np.concatenate([r["phases"] for r in runs])
-    e, t, d = errors.shape
-    n = d // 2
+    e, _, d = errors.shape
     delta, omega = metrics.angle_and_speed_rmse(errors)
     by_phase = {}
     for p, label in enumerate(PHASES):

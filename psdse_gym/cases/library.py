@@ -32,7 +32,6 @@ import csv
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
 from psdse_gym.cases.case import Branches, Buses, Case, Generators, Machines
 from psdse_gym.cases.matpower import MatpowerTables, read_matpower

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from psdse_gym.cases import Case, load_case
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, RK4Integrator, angle_from_coi
-from psdse_gym.dynamics.stages import PHASES
+from psdse_gym.dynamics.stages import StageSchedule
 from psdse_gym.dynamics.state import angle_slice, speed_slice, wrap_angle
 from psdse_gym.dynamics.system import EVENT_TIME_TOL_S, SwingSystem, pad_stages, prepare_scenario, stack_systems
 from psdse_gym.envs.sampler import FixedScenario, ModelError, Sampler, ScenarioSampler, scale_loading
@@ -189,7 +189,7 @@ class EpisodeEngine:
         self.load_scales = np.ones(b)
 
     # ------------------------------------------------------------------ draws
-    def _truth_of(self, scenario: Scenario, load_scale: float) -> tuple[Case, SwingSystem, object]:
+    def _truth_of(self, scenario: Scenario, load_scale: float) -> tuple[Case, SwingSystem, StageSchedule]:
         case = scale_loading(self.config.case, load_scale)
         pf = self._nominal_pf if load_scale == 1.0 else solve_power_flow(case)
         system, schedule = prepare_scenario(case, scenario, pf)

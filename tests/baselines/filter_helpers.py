@@ -79,6 +79,7 @@ def linear_observations(
     b, n, m = model.batch_size, model.n_states, model.n_channels
     x = model.prior_mean + np.einsum("bij,bj->bi", np.linalg.cholesky(model.prior_cov), rng.standard_normal((b, n)))
     obs = []
+    previous = np.zeros(b, dtype=np.int64)  # the stage of the report before (f runs with it)
     for k in range(n_reports):
         stage = np.full(b, int(k >= 10))
         if k:

@@ -11,7 +11,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pytest
 
 import psdse_gym  # noqa: F401  (registers the ids)
 from psdse_gym.envs import ENV_IDS, TASK_IDS
