@@ -200,6 +200,11 @@ class Trajectory:
     t_loss_s: NDArray[np.float64]
     method: str
 
+    @property
+    def t(self) -> NDArray[np.float64]:
+        """Alias of `t_s` (DESIGN.md's ``Trajectory: t, delta_rad, omega_rad_s, stage``)."""
+        return self.t_s
+
     def squeeze(self) -> Trajectory:
         """Drop a batch axis of length one."""
         def first(a):

@@ -58,6 +58,12 @@ class PowerFlowResult:
         """Complex bus voltages, pu."""
         return self.vm_pu * np.exp(1j * self.va_rad)
 
+    # The short names of DESIGN.md's public API (``result: vm, va, pg, qg``), same arrays.
+    vm = property(lambda self: self.vm_pu, doc="Alias of `vm_pu`.")
+    va = property(lambda self: self.va_rad, doc="Alias of `va_rad`.")
+    pg = property(lambda self: self.pg_pu, doc="Alias of `pg_pu`.")
+    qg = property(lambda self: self.qg_pu, doc="Alias of `qg_pu`.")
+
 
 def bus_types(case: Case) -> tuple[int, NDArray[np.int64], NDArray[np.int64]]:
     """Slack position, PV positions and PQ positions as the power flow uses them.

@@ -338,5 +338,6 @@ def test_the_design_documents_spelling_of_simulate_works():
     a = simulate(case, Scenario.paper_wscc9(), t_end=1.5, dt=1 / 1920)
     b = simulate(case, Scenario.paper_wscc9(), t_end_s=1.5, dt_s=1 / 1920)
     np.testing.assert_array_equal(a.delta_rad, b.delta_rad)
+    assert a.t is a.t_s  # DESIGN.md's ``Trajectory: t, ...``
     with pytest.raises(SimulationError, match="not both"):
         simulate(case, Scenario.paper_wscc9(), 1.5, t_end=1.5)

@@ -172,3 +172,11 @@ def test_diverging_case_can_return_unconverged_result():
 def test_too_few_iterations_raises():
     with pytest.raises(PowerFlowError, match=r"did not converge in 1 iterations"):
         solve_power_flow(load_case("ieee118"), tol=1e-12, max_iter=1)
+
+
+def test_design_documents_short_names_are_the_same_arrays():
+    from psdse_gym.cases import load_case
+    from psdse_gym.grid import solve_power_flow
+
+    pf = solve_power_flow(load_case("wscc9"))
+    assert pf.vm is pf.vm_pu and pf.va is pf.va_rad and pf.pg is pf.pg_pu and pf.qg is pf.qg_pu
