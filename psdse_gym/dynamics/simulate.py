@@ -251,7 +251,7 @@ def simulate_system(
         x_rec = _run_rk4(system, dt_s, n_steps, record_every)
     else:
         x_rec = _run_solve_ivp(system, t_rec, method, rtol, atol)
-    stage = np.stack([system.stage_at(t) for t in t_rec], axis=1)
+    stage = system.stages_at(t_rec)
     batch = np.arange(system.batch_size)[:, None]
     delta, omega = delta_of(x_rec), omega_of(x_rec)
     spread = np.abs(angle_from_coi(delta, system.m[:, None, :])).max(axis=-1)

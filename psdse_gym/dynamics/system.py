@@ -115,6 +115,11 @@ class SwingSystem:
         t = np.broadcast_to(np.asarray(t_s, dtype=float), (self.batch_size,))
         return np.sum(self.t_switch_s <= t[:, None] + EVENT_TIME_TOL_S, axis=1)
 
+    def stages_at(self, times_s: NDArray) -> NDArray[np.int64]:
+        """`stage_at` for every time of ``times_s (T,)`` at once, shape ``(B, T)``."""
+        t = np.asarray(times_s, dtype=float)
+        return np.sum(self.t_switch_s[:, None, :] <= t[None, :, None] + EVENT_TIME_TOL_S, axis=2)
+
     def take(self, index: NDArray[np.int64] | slice) -> SwingSystem:
         """The sub-batch ``index``."""
         return SwingSystem(

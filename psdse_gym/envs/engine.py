@@ -27,7 +27,7 @@ from psdse_gym.dynamics.events import Scenario
 from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, RK4Integrator, angle_from_coi
 from psdse_gym.dynamics.stages import StageSchedule
 from psdse_gym.dynamics.state import angle_slice, speed_slice, wrap_angle
-from psdse_gym.dynamics.system import EVENT_TIME_TOL_S, SwingSystem, pad_stages, prepare_scenario, stack_systems
+from psdse_gym.dynamics.system import SwingSystem, pad_stages, prepare_scenario, stack_systems
 from psdse_gym.envs.sampler import FixedScenario, ModelError, Sampler, ScenarioSampler, scale_loading
 from psdse_gym.errors import ActionError, PowerFlowError, PsdseError, ScenarioError, SimulationError
 from psdse_gym.grid.powerflow import solve_power_flow
@@ -296,7 +296,7 @@ class EpisodeEngine:
             prior_var = np.concatenate([np.full(n, cfg.prior_std[0] ** 2), np.full(n, cfg.prior_std[1] ** 2)])
             prior_mean = x_true[i, 0] + np.sqrt(prior_var) * rng.standard_normal(2 * n)
             self.model.set_episode(row, model_system, model_mats, model_available, prior_mean, np.diag(prior_var))
-            stage = _stages_at(draw.system, self.t_s)
+            stage = draw.system.stages_at(self.t_s)[0]
             z_true = _measure_episode(x_true[i, :, angle_slice(n)], draw.system.e_mag_pu[0], draw.truth_mats, stage, self.layout)
             # Without stage telemetry no channel is flagged missing by the topology (that would
             # tell the switch): a bolted-fault bus then reports the angle of a zero phasor, plus noise.
@@ -381,11 +381,6 @@ class EpisodeEngine:
             "prior_cov": self.model.prior_cov[rows].copy(),
             "load_scale": self.load_scales[rows].copy(),
         }
-
-
-def _stages_at(system: SwingSystem, t_s: NDArray) -> NDArray[np.int64]:
-    """Stage of a batch-of-one system at each time of ``t_s``, ``(T,)``."""
-    return np.sum(system.t_switch_s[0][None, :] <= t_s[:, None] + EVENT_TIME_TOL_S, axis=1)
 
 
 def _measure_episode(
