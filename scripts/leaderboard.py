@@ -134,7 +134,7 @@ def to_csv(board: dict[str, dict[str, dict[str, float]]]) -> str:
 
 
 def plot(board: dict[str, dict[str, dict[str, float]]], path: Path) -> None:
-    """One panel per task: δ RMSE of each estimator (log scale)."""
+    """One panel per task: δ RMSE of each estimator (bars from zero, so ratios read true)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,7 +149,7 @@ def plot(board: dict[str, dict[str, dict[str, float]]], path: Path) -> None:
         values = [board[task][n]["delta_rmse_deg"] for n in names]
         ax.bar(range(len(names)), values, color="tab:blue")
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=7)
-        ax.set_yscale("log")
+        ax.set_ylim(bottom=0.0)
         ax.set_title(task.split("/")[-1], fontsize=9)
         ax.set_ylabel("δ RMSE (deg)", fontsize=8)
     for ax in list(axes.flat)[len(tasks):]:
