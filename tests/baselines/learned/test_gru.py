@@ -6,14 +6,15 @@ harness path (`GRUEstimator`, one report at a time); a scalar env for the vector
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
 from baselines.learned.gru import GRUEstimator, GRUNet, circular_mean  # noqa: E402
-from tiny_helpers import TINY_ENV, TINY_HIDDEN, TINY_KWARGS, run_reports  # noqa: E402
+from tiny_helpers import (  # noqa: E402
+    TINY_HIDDEN, assert_single_env_is_a_batch_of_one, run_reports, tiny_vector_env,
+)
 
 #: Same arithmetic along two code paths (whole sequence vs one report at a time).
 PATH_ATOL = 1e-12
@@ -36,7 +37,7 @@ def network(tiny_data):
 
 
 def _vector_env(n=N_ENVS):
-    return gym.make_vec(TINY_ENV, num_envs=n, vectorization_mode="vector_entry_point", **TINY_KWARGS)
+    return tiny_vector_env(n)
 
 
 def test_circular_mean_wraps_around_pi():
@@ -89,18 +90,7 @@ def test_sequence_equals_the_estimator_one_report_at_a_time(network, tiny_data):
 
 
 def test_single_env_is_a_batch_of_one(network):
-    envs = _vector_env()
-    obs, info = envs.reset(seed=SEED)
-    batched, *_ = run_reports(GRUEstimator(envs.unwrapped.model, network), envs, obs, info, 10)
-    env = gym.make(TINY_ENV, **TINY_KWARGS)
-    obs1, info1 = env.reset(seed=SEED + 1)
-    single = GRUEstimator(env.unwrapped.model, network)
-    out = [single.reset(obs1, info1)]
-    for _ in range(9):
-        obs1, *_ = env.step(out[-1])
-        out.append(single.estimate(obs1))
-    assert out[0].shape == (env.unwrapped.model.n_states,)
-    np.testing.assert_allclose(np.stack(out), batched[:, 1], rtol=0, atol=PATH_ATOL)
+    assert_single_env_is_a_batch_of_one(lambda model: GRUEstimator(model, network), SEED, PATH_ATOL)
 
 
 def test_autoreset_rows_restart(network):

@@ -41,3 +41,30 @@ def run_reports(estimator: Any, envs: Any, obs: dict, info: dict, reports: int, 
         estimates.append(np.array(action))
         obs, _, _, _, info = envs.step(action)
     return np.stack(estimates), obs, info
+
+
+def tiny_vector_env(num_envs: int) -> Any:
+    """The native vector env of the tiny datasets."""
+    import gymnasium as gym
+
+    return gym.make_vec(TINY_ENV, num_envs=num_envs, vectorization_mode="vector_entry_point", **TINY_KWARGS)
+
+
+def assert_single_env_is_a_batch_of_one(make_estimator: Any, seed: int, atol: float, reports: int = 10) -> None:
+    """``make_estimator(model)`` on a DSEEnv seeded ``seed + 1`` gives, unbatched, the numbers of
+    row 1 of a two-env vector env seeded ``seed``."""
+    import gymnasium as gym
+    import numpy as np
+
+    envs = tiny_vector_env(2)
+    obs, info = envs.reset(seed=seed)
+    batched, *_ = run_reports(make_estimator(envs.unwrapped.model), envs, obs, info, reports)
+    env = gym.make(TINY_ENV, **TINY_KWARGS)
+    obs1, info1 = env.reset(seed=seed + 1)
+    single = make_estimator(env.unwrapped.model)
+    out = [single.reset(obs1, info1)]
+    for _ in range(reports - 1):
+        obs1, *_ = env.step(out[-1])
+        out.append(single.estimate(obs1))
+    assert out[0].shape == (env.unwrapped.model.n_states,)
+    np.testing.assert_allclose(np.stack(out), batched[:, 1], rtol=0, atol=atol)
