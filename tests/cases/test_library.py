@@ -21,6 +21,7 @@ BUILTIN_SIZES = {
     "ieee39": (39, 10, 46),
     "ieee118": (118, 54, 186),
     "case300": (300, 69, 411),
+    "activsg2000": (2000, 544, 3206),
 }
 
 
@@ -39,7 +40,7 @@ def test_every_builtin_case_loads(name):
 
 
 def test_unknown_name_lists_the_available_cases():
-    listed = r"\['case300', 'ieee118', 'ieee14', 'ieee39', 'wscc9'\]"
+    listed = r"\['activsg2000', 'case300', 'ieee118', 'ieee14', 'ieee39', 'wscc9'\]"
     with pytest.raises(CaseError, match=rf"unknown case 'wscc99'; built-in cases are {listed}"):
         load_case("wscc99")
 
