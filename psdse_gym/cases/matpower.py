@@ -1,12 +1,17 @@
 """Reader for MATPOWER case files (``.m``, version 2 format).
 
-A small, strict parser of the subset of MATLAB that MATPOWER case files use:
-``mpc.baseMVA = <number>;`` and ``mpc.<table> = [ rows ];`` with rows separated by ``;``
-or newlines and ``%`` comments. Other statements (``gencost``, ``areas``, ``bus_name``,
-function headers) are skipped. Only ``bus``, ``gen``, ``branch`` and ``baseMVA`` are needed.
+A small, strict parser of the subset of MATLAB that MATPOWER case files use. The file is
+read as a sequence of assignments ``mpc.<field> = <value>;`` (``%`` comments removed). Only
+``baseMVA``, ``bus``, ``gen`` and ``branch`` are used; their values are parsed strictly. The
+value of every other field (``gencost``, ``areas``, cell arrays such as ``bus_name``,
+``gentype`` and ``genfuel``, struct fields such as ``mpc.reserves.zones``) is skipped as a
+whole: the scanner follows its brackets and quoted strings to its end, so nothing inside it
+(a bus name with ``%`` or ``]`` in it, say) can be mistaken for a statement. A file whose
+brackets do not close, that assigns a used table twice, or that edits one by index
+(``mpc.gen(:, 8) = 0;``, which we would silently miss) is refused with a `CaseError`.
 
 We parse ourselves rather than depend on ``matpowercaseframes``: that package pulls in
-pandas for what is ~60 lines here, and its errors do not name the offending line.
+pandas for what is ~100 lines here, and its errors do not name the offending line.
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from psdse_gym.errors import CaseError
 #: Minimum column counts MATPOWER requires of each table.
 MIN_COLUMNS = {"bus": 13, "gen": 10, "branch": 11}
 
-_ASSIGN = re.compile(r"mpc\.(\w+)\s*=\s*", re.MULTILINE)
+# An assignment to a field of mpc: name, optional sub-fields (structs), optional index.
+_ASSIGN = re.compile(r"\bmpc\.(\w+)((?:\.\w+)*)\s*(\([^)=]*\))?\s*=(?!=)\s*")
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?Inf|NaN"
+_CLOSING = {"[": "]", "{": "}"}
 
 
 @dataclass(frozen=True)
@@ -74,32 +81,70 @@ def _parse_matrix(body: str, table: str, source: str, line_no: int) -> NDArray[n
     return np.array(rows, dtype=np.float64)
 
 
+def _value_end(text: str, start: int, field: str, source: str, line_no: int) -> int:
+    """Position just past the value that starts at ``text[start]`` (a bracketed array, a cell
+    array, a quoted string or a bare expression up to ``;`` or the end of the line)."""
+    opener = text[start] if start < len(text) else ""
+    if opener not in _CLOSING:
+        stop = start
+        quoted = False
+        while stop < len(text) and (quoted or text[stop] not in ";\n"):
+            quoted ^= text[stop] == "'"
+            stop += 1
+        return stop
+    depth, quoted = 0, False
+    for pos in range(start, len(text)):
+        ch = text[pos]
+        if ch == "'":
+            quoted = not quoted  # strings in cell arrays ('' is an escaped quote: two toggles)
+        elif quoted:
+            continue
+        elif ch in _CLOSING:
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+            if depth == 0:
+                return pos + 1
+    raise CaseError(f"{source}: line {line_no}: mpc.{field} has no closing {_CLOSING[opener]!r}")
+
+
 def parse_matpower(text: str, source: str = "<string>") -> MatpowerTables:
     """Parse the text of a MATPOWER case file.
 
     Raises
     ------
     CaseError
-        If ``baseMVA``, ``bus``, ``gen`` or ``branch`` is missing or malformed.
+        If ``baseMVA``, ``bus``, ``gen`` or ``branch`` is missing, malformed, assigned twice
+        or edited by index, or if any field's brackets do not close.
     """
     text = _strip_comments(text)
     found: dict[str, object] = {}
-    for match in _ASSIGN.finditer(text):
-        key, start = match.group(1), match.end()
+    pos = 0
+    while (match := _ASSIGN.search(text, pos)) is not None:
+        key, sub_fields, index = match.group(1), match.group(2), match.group(3)
+        start = match.end()
         line_no = text.count("\n", 0, start) + 1
+        pos = _value_end(text, start, key + sub_fields, source, line_no)
+        used = key == "baseMVA" or key in MIN_COLUMNS
+        if not used or sub_fields:
+            continue  # a field we do not need: its whole value is skipped
+        if index is not None:
+            raise CaseError(
+                f"{source}: line {line_no}: mpc.{key}{index} = ... edits mpc.{key} by index, "
+                "which this reader does not evaluate; write the edited table out in full"
+            )
+        if key in found:
+            raise CaseError(f"{source}: line {line_no}: mpc.{key} is assigned a second time")
+        value = text[start:pos]
         if key == "baseMVA":
-            number = re.match(rf"\s*({_NUMBER})\s*;", text[start:])
+            number = re.fullmatch(rf"\s*({_NUMBER})\s*", value)
             if number is None:
                 raise CaseError(f"{source}: line {line_no}: mpc.baseMVA is not a number")
             found[key] = float(number.group(1))
-        elif key in MIN_COLUMNS:
-            if not text[start:].lstrip().startswith("["):
+        else:
+            if not value.startswith("["):
                 raise CaseError(f"{source}: line {line_no}: mpc.{key} is not a [ ... ] matrix")
-            open_at = text.index("[", start)
-            close_at = text.find("]", open_at)
-            if close_at < 0:
-                raise CaseError(f"{source}: line {line_no}: mpc.{key} has no closing ']'")
-            found[key] = _parse_matrix(text[open_at + 1 : close_at], key, source, line_no)
+            found[key] = _parse_matrix(value[1:-1], key, source, line_no)
     missing = [k for k in ("baseMVA", *MIN_COLUMNS) if k not in found]
     if missing:
         raise CaseError(

@@ -114,3 +114,51 @@ def test_infinite_generator_limits_load_and_solve(tmp_path, pypower_case, write_
     ppc["gen"][0, 3] = np.nan
     with pytest.raises(CaseError, match="gen.qmax_mvar has NaN"):
         load_case(write_matpower(ppc, tmp_path / "nan14.m"))
+
+
+def test_fields_we_do_not_use_are_skipped_whole():
+    """Cell arrays, structs and strings are skipped by their brackets and quotes, so text
+    inside them that looks like a statement or a bracket is not read."""
+    extra = (
+        "mpc.bus_name = {\n\t'KNOB ] HILL';\n\t'mpc.gen = [ 9 9 ];';\n\t'O''DONNELL % 1';\n};\n"
+        "mpc.gentype = {'W2'; 'NG'};\n"
+        "mpc.reserves.zones = [\n1 1;\n];\n"
+        "mpc.gencost = [\n2 0 0 3 0.1 1 0;\n];\n"
+    )
+    text = _case_text().replace("mpc.baseMVA = 100;", "mpc.baseMVA = 100;\n" + extra)
+    tables = parse_matpower(text)
+    assert tables.gen.shape == (1, 10)
+    np.testing.assert_array_equal(tables.gen[0, :2], [1.0, 0.0])
+
+
+def test_unclosed_cell_array_is_named():
+    text = _case_text() + "mpc.bus_name = {\n\t'A';\n"
+    with pytest.raises(CaseError, match=r"mpc\.bus_name has no closing '\}'"):
+        parse_matpower(text)
+
+
+def test_a_table_assigned_twice_is_refused():
+    text = _case_text() + f"mpc.gen = [\n{_GEN_ROW}\n];\n"
+    with pytest.raises(CaseError, match=r"mpc\.gen is assigned a second time"):
+        parse_matpower(text)
+
+
+def test_an_indexed_edit_of_a_used_table_is_refused():
+    text = _case_text() + "mpc.gen(1, 8) = 0;\n"
+    with pytest.raises(CaseError, match=r"mpc\.gen\(1, 8\) = \.\.\. edits mpc\.gen by index"):
+        parse_matpower(text)
+
+
+def test_shipped_activsg2000_file_reads_with_its_extra_fields_and_header():
+    """MATPOWER's file as shipped: gencost, gentype, genfuel and bus_name are skipped."""
+    from psdse_gym.cases.library import DATA_DIR
+
+    path = DATA_DIR / "case_ACTIVSg2000.m"
+    tables = read_matpower(path)
+    assert tables.base_mva == 100.0
+    assert tables.bus.shape == (2000, 17)
+    assert tables.gen.shape == (544, 25)
+    assert tables.branch.shape == (3206, 21)
+    header = path.read_text(encoding="utf-8")[:3000]
+    assert "Creative Commons Attribution 4.0" in header
+    assert "doi: 10.1109/TPWRS.2016.2616385" in header
