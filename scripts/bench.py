@@ -34,7 +34,7 @@ class BenchArgs:
     """Sections to run (default: all registered ones)."""
     repeats: int = 20
     """Timed repeats per measurement (the median is reported)."""
-    pf_cases: tuple[str, ...] = ("ieee118", "case300")
+    pf_cases: tuple[str, ...] = ("ieee118", "case300", "activsg2000")
     """Built-in cases timed by the power-flow section."""
     pf_tol: float = 1e-10
     """Mismatch tolerance (pu) given to both power-flow solvers."""
@@ -74,10 +74,20 @@ def bench_power_flow(args: BenchArgs) -> Table:
         raise SystemExit("the pf section needs PYPOWER: pip install -e '.[dev]'") from None
 
     from psdse_gym.cases import load_case
+    from psdse_gym.cases.library import DATA_DIR
+    from psdse_gym.cases.matpower import read_matpower
     from psdse_gym.grid import solve_power_flow
 
-    # Built-in name -> PYPOWER case function holding the same network.
-    pypower_name = {"ieee14": "case14", "ieee39": "case39", "ieee118": "case118", "case300": "case300"}
+    # Built-in name -> PYPOWER case function holding the same network (None: PYPOWER has no
+    # copy; it gets the tables of the shipped MATPOWER file instead).
+    pypower_name = {"ieee14": "case14", "ieee39": "case39", "ieee118": "case118", "case300": "case300", "activsg2000": None}
+
+    def reference_case(name: str) -> dict:
+        if pypower_name[name] is not None:
+            return getattr(pypower, pypower_name[name])()
+        tables = read_matpower(DATA_DIR / "case_ACTIVSg2000.m")
+        return {"version": "2", "baseMVA": tables.base_mva, "bus": tables.bus, "gen": tables.gen, "branch": tables.branch}
+
     options = pypower.ppoption(VERBOSE=0, OUT_ALL=0, PF_ALG=1, PF_TOL=args.pf_tol)
     table = Table(
         title=f"power flow (Newton-Raphson, tol {args.pf_tol:g} pu, median of {args.repeats})",
@@ -87,13 +97,13 @@ def bench_power_flow(args: BenchArgs) -> Table:
         if name not in pypower_name:
             raise SystemExit(f"no PYPOWER reference for case {name!r}; choose from {sorted(pypower_name)}")
         case = load_case(name)
-        ppc = getattr(pypower, pypower_name[name])()
+        ppc = reference_case(name)
         ours = solve_power_flow(case, tol=args.pf_tol)
         _, success = pypower.runpf(ppc, options)
         if not success:
             raise SystemExit(f"PYPOWER did not converge on {name}")
-        ours_s = median_time_s(lambda: solve_power_flow(case, tol=args.pf_tol), args.repeats)
-        ref_s = median_time_s(lambda: pypower.runpf(ppc, options), args.repeats)
+        ours_s = median_time_s(lambda case=case: solve_power_flow(case, tol=args.pf_tol), args.repeats)
+        ref_s = median_time_s(lambda ppc=ppc: pypower.runpf(ppc, options), args.repeats)
         table.rows.append(
             [name, case.n_bus, ours.iterations, 1e3 * ours_s, 1e3 * ref_s, ref_s / ours_s]
         )

@@ -219,6 +219,14 @@ class Case:
     def bus_index(self, bus_ids: ArrayLike) -> NDArray[np.int64]:
         """Positions of external bus numbers; raises `CaseError` naming an unknown bus."""
         ids = np.atleast_1d(np.asarray(bus_ids))
+        # Fast path, one search for all (called for thousands of branch ends on big cases).
+        if ids.dtype.kind in "iu" or (ids.dtype.kind == "f" and np.all(np.isfinite(ids))):
+            as_int = ids.astype(np.int64)
+            order = np.argsort(self.buses.bus_id, kind="stable")
+            sorted_ids = self.buses.bus_id[order]
+            k = np.minimum(np.searchsorted(sorted_ids, as_int), len(sorted_ids) - 1)
+            if np.all((sorted_ids[k] == as_int) & (as_int == ids)):
+                return order[k]
         out = np.empty(ids.shape, dtype=np.int64)
         for k, b in enumerate(ids.reshape(-1)):
             try:

@@ -64,6 +64,34 @@ def test_solve_power_flow_matches_pypower_runpf(case_from_pypower, name):
     np.testing.assert_allclose(ours.qg_pu * case.base_mva, reference["gen"][:, 2], rtol=0, atol=PQ_GEN_ATOL_MW)
 
 
+#: Built-in cases too big for the PYPOWER case list above, each with its shipped file.
+LARGE_BUILTIN_FILES = {"case300": "case300.m", "activsg2000": "case_ACTIVSg2000.m"}
+
+
+@pytest.mark.parametrize("name", sorted(LARGE_BUILTIN_FILES))
+def test_large_builtin_cases_match_pypower_runpf(name):
+    """The reference gets the file's own tables (out-of-service units and all: ACTIVSg2000
+    has 112 of 544 generators off, which PYPOWER's ext2int drops and int2ext restores)."""
+    from psdse_gym.cases.library import DATA_DIR
+    from psdse_gym.cases.matpower import read_matpower
+
+    tables = read_matpower(DATA_DIR / LARGE_BUILTIN_FILES[name])
+    ppc = {"version": "2", "baseMVA": tables.base_mva, "bus": tables.bus.copy(), "gen": tables.gen.copy(), "branch": tables.branch.copy()}
+    reference, success = runpf(ppc, ppoption(VERBOSE=0, OUT_ALL=0, PF_ALG=1, PF_TOL=PF_TOL_PU))
+    assert success == 1
+    case = load_case(name)
+
+    ours = solve_power_flow(case, tol=PF_TOL_PU)
+
+    assert ours.converged
+    np.testing.assert_allclose(ours.vm_pu, reference["bus"][:, 7], rtol=0, atol=VM_ATOL_PU)
+    np.testing.assert_allclose(ours.va_rad, np.deg2rad(reference["bus"][:, 8]), rtol=0, atol=VA_ATOL_RAD)
+    on = case.generators.in_service
+    np.testing.assert_allclose(ours.pg_pu[on] * case.base_mva, reference["gen"][on, 1], rtol=0, atol=PQ_GEN_ATOL_MW)
+    np.testing.assert_allclose(ours.qg_pu[on] * case.base_mva, reference["gen"][on, 2], rtol=0, atol=PQ_GEN_ATOL_MW)
+    np.testing.assert_array_equal(ours.pg_pu[~on], 0.0)
+
+
 def _two_units_at_bus_2_and_at_the_slack(ppc):
     extra = ppc["gen"][[1, 0]].copy()
     extra[:, 1] = [10.0, 5.0]  # Pg, MW
