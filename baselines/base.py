@@ -343,7 +343,8 @@ class KalmanEstimator(Estimator):
         Copies of ``x`` and ``P`` after the last update.
     K, y
         Gain ``(B, 2n, m)`` and residual ``(B, m)`` of the last update (zero in the columns /
-        entries of channels that did not arrive).
+        entries of channels that did not arrive). An information-form update leaves K in
+        factors (`set_factored_gain`); it is formed on first access.
     noise
         The `NoiseSettings`; ``Q``, ``R``, ``r_var`` and ``initial_cov`` read through it.
     """
@@ -370,6 +371,21 @@ class KalmanEstimator(Estimator):
     def Q(self) -> NDArray[np.float64]:
         """Process noise covariance per report, ``(B, 2n, 2n)``."""
         return self.noise.Q
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        """Gain of the last update, ``(B, 2n, m)``."""
+        if self._factored_gain is not None:
+            self._K, self._factored_gain = self._factored_gain.matrix(), None
+        return self._K
+
+    @K.setter
+    def K(self, value: NDArray) -> None:
+        self._K, self._factored_gain = value, None
+
+    def set_factored_gain(self, gain: Any) -> None:
+        """Keep the last gain as factors with a ``matrix()`` method (formed only if K is read)."""
+        self._factored_gain = gain
 
     @property
     def R(self) -> NDArray[np.float64]:

@@ -5,20 +5,26 @@ Model (per episode, one report interval)::
     x_k = f(x_{k-1}, stage_{k-1}) + w_k,   w_k ~ N(0, Q)
     z_k = h(x_k, stage_k) + v_k,           v_k ~ N(0, R), R diagonal
 
-f is the model's RK4 transition over the report interval and F its exact Jacobian through
-the RK4 sub-steps (`SystemModel.f_jacobian`), so the filter linearizes the map it predicts
-with. The process noise enters the state additively, ``L = d f / d w = I``, so the
-``L Q L^T`` of the textbook time update is Q itself (the paper's print drops L^T).
+f is the model's RK4 transition over the report interval and F, by default, its exact
+Jacobian through the RK4 sub-steps (`SystemModel.f_jacobian`), so the filter linearizes the
+map it predicts with; ``jacobian="averaged"`` linearizes once per report instead
+(`SystemModel.f_jacobian_averaged`: n x n block products only, for large systems). The
+process noise enters the state additively, ``L = d f / d w = I``, so the ``L Q L^T`` of the
+textbook time update is Q itself (the paper's print drops L^T).
 """
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.base import KalmanEstimator, ModelLike, Report
-from baselines.linalg import cho_solve, cholesky_pd, mT, symmetrize
+from baselines.base import EstimatorError, KalmanEstimator, ModelLike, Report
+from baselines.linalg import cho_solve, cholesky_pd, information_update, mT, symmetrize
 
+UPDATES = ("standard", "information", "auto")
+JACOBIANS = ("exact", "averaged")
 
 
 class EKF(KalmanEstimator):
@@ -28,6 +34,17 @@ class EKF(KalmanEstimator):
     ----------
     model
         The `SystemModel` (``EKF.from_env(env)`` reads ``env.unwrapped.model``).
+    update
+        Measurement-update form: ``"standard"`` (gain and Joseph form, below), ``"information"``
+        (`baselines.linalg.information_update`: no product of H with K, cost ``O(m n^2 + n^3)``
+        with a small constant) or ``"auto"`` (information whenever the channels are at least as
+        many as the state columns H depends on, which every PMU layout gives).
+        The two agree to round-off (1e-9 in the tests).
+    jacobian
+        ``"exact"`` (RK4 Jacobian through every sub-step, `SystemModel.f_jacobian`) or
+        ``"averaged"`` (`SystemModel.f_jacobian_averaged`: one block exponential of the
+        interval-averaged swing Jacobian; ~5e-5 relative from the exact one at 60 reports/s,
+        many times cheaper for large n).
     process_noise_cov, measurement_noise_cov, initial_cov
         Overrides of Q, R and the initial covariance (see `KalmanEstimator`).
 
@@ -40,6 +57,9 @@ class EKF(KalmanEstimator):
     H
         Measurement Jacobian of the last update with the rows of channels that did not
         arrive zeroed, ``(B, m, 2n)``.
+    K
+        Gain of the last update ``(B, 2n, m)``; after an information-form update it is formed
+        from its factors on first access.
 
     Notes
     -----
@@ -68,6 +88,12 @@ class EKF(KalmanEstimator):
 
     so the only factorizations are the Cholesky factors of P^- and of M, and M is always
     well conditioned. ``S`` is available as a property for inspection.
+
+    Information form (``update="information"``). The same M gives ``P^+ = C M^-1 C^T``
+    (= ``(P^-1 + H^T R^-1 H)^-1``) and ``K y = C M^-1 G^T D^-1 y`` directly; since H's speed
+    columns are zero and C is lower triangular, only M's leading n x n block differs from
+    the identity. Neither K nor the Joseph product is formed; P^+ is a product ``W W^T``,
+    symmetric PSD by construction (details in `baselines.linalg.information_update`).
     """
 
     def __init__(
@@ -77,11 +103,23 @@ class EKF(KalmanEstimator):
         process_noise_cov: NDArray | None = None,
         measurement_noise_cov: NDArray | None = None,
         initial_cov: NDArray | None = None,
+        update: Literal["standard", "information", "auto"] = "standard",
+        jacobian: Literal["exact", "averaged"] = "exact",
     ):
+        if update not in UPDATES:
+            raise EstimatorError(f"update must be one of {UPDATES}, got {update!r}")
+        if jacobian not in JACOBIANS:
+            raise EstimatorError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
+        if jacobian == "averaged" and not hasattr(model, "f_jacobian_averaged"):
+            raise EstimatorError(
+                f"jacobian='averaged' needs a model with f_jacobian_averaged (the swing SystemModel); "
+                f"{type(model).__name__} has none: use jacobian='exact'"
+            )
         super().__init__(
             model, process_noise_cov=process_noise_cov, measurement_noise_cov=measurement_noise_cov,
             initial_cov=initial_cov,
         )
+        self.update, self.jacobian = update, jacobian
         b, n, m = model.batch_size, model.n_states, model.n_channels
         self.F = np.tile(np.eye(n), (b, 1, 1))
         self.H = np.zeros((b, m, n))
@@ -95,7 +133,8 @@ class EKF(KalmanEstimator):
         return symmetrize(self.H @ self.P_prior @ mT(self.H) + np.diag(self.r_var))
 
     def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
-        x_prior, F = self.model.f_jacobian(self.x, stage)
+        linearize = self.model.f_jacobian if self.jacobian == "exact" else self.model.f_jacobian_averaged
+        x_prior, F = linearize(self.x, stage)
         self.F = F
         self.x_prior = x_prior
         self.P_prior = symmetrize(F @ self.P @ mT(F) + self.Q)  # L Q L^T = Q: additive noise
@@ -112,16 +151,35 @@ class EKF(KalmanEstimator):
         H = model.h_jacobian(x, report.stage) * mask[..., None]
         y = np.where(mask, model.residual_z(report.z, model.h(x, report.stage)), 0.0)
         r = self.r_var
-        sigma_inv = 1.0 / np.sqrt(r)
+        n_lead = _leading_columns(H)
+        if self.update == "information" or (self.update == "auto" and model.n_channels >= n_lead):
+            dx, P_post, gain = information_update(chol_p, H[..., :n_lead], y, r)
+            # A row with nothing delivered keeps its prediction exactly (as the standard form does).
+            self.P = np.where(mask.any(axis=1)[:, None, None], P_post, P)
+            self.x = x + dx
+            self.set_factored_gain(gain)
+        else:
+            self.x, self.P, self.K = self._standard_update(x, chol_p, P, H, y, r)
+        self.H, self.y = H, y
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
 
+    def _standard_update(
+        self, x: NDArray, chol_p: NDArray, P: NDArray, H: NDArray, y: NDArray, r: NDArray
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(x^+, P^+, K)`` of the gain-and-Joseph-form update (see Notes)."""
+        sigma_inv = 1.0 / np.sqrt(r)
         G = (H @ chol_p) * sigma_inv[:, None]  # D^-1 H C, (B, m, 2n)
-        M = np.eye(model.n_states) + mT(G) @ G  # I + G^T G >= I, always PD
+        M = np.eye(self.model.n_states) + mT(G) @ G  # I + G^T G >= I, always PD
         chol_m = np.linalg.cholesky(M)
         m_inv_ct = cho_solve(chol_m, mT(chol_p))  # M^-1 C^T
         K = mT(G @ m_inv_ct) * sigma_inv  # (C M^-1 G^T) D^-1, (B, 2n, m)
+        i_kh = np.eye(self.model.n_states) - K @ H
+        x_post = x + (K @ y[..., None])[..., 0]
+        P_post = symmetrize(i_kh @ P @ mT(i_kh) + (K * r) @ mT(K))  # Joseph form
+        return x_post, P_post, K
 
-        i_kh = np.eye(model.n_states) - K @ H
-        self.x = x + (K @ y[..., None])[..., 0]
-        self.P = symmetrize(i_kh @ P @ mT(i_kh) + (K * r) @ mT(K))  # Joseph form
-        self.H, self.K, self.y = H, K, y
-        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+
+def _leading_columns(H: NDArray) -> int:
+    """How many leading state columns H depends on (the rest are zero in every row), at least 1."""
+    used = np.flatnonzero(np.any(H != 0.0, axis=tuple(range(H.ndim - 1))))
+    return int(used[-1]) + 1 if used.size else 1

@@ -8,6 +8,8 @@ two. Covariances are factored, never inverted: solves go through Cholesky factor
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -177,3 +179,159 @@ def square_root_gain(d_x: NDArray, d_z: NDArray, w: NDArray, r: NDArray) -> NDAr
     M = np.eye(n_channels) + G @ g_t  # I + G G^T
     m_inv_gxst = cho_solve(np.linalg.cholesky(M), G @ np.swapaxes(xs, -1, -2))  # M^-1 G Xs^T, (B, m, n)
     return np.swapaxes(m_inv_gxst, -1, -2) * sigma_inv  # Xs G^T M^-1 D^-1
+
+
+@dataclass(frozen=True, eq=False)
+class FactoredGain:
+    """A Kalman gain kept as the factors ``K = A L^-1 G^T D^-1`` of an information-form update.
+
+    Forming K costs ``2 N k m`` flops, as much as the rest of the update, and the update itself
+    only needs ``K y``; so the gain is assembled only if someone asks for it (`matrix`).
+
+    Attributes
+    ----------
+    a
+        ``A``, ``(B, N, k)``: the posterior's square-root factor of the updated directions.
+    chol_m
+        ``L``, lower Cholesky factor of ``M = I + G^T G``, ``(B, k, k)``.
+    g
+        ``G``, whitened measurement matrix ``(B, m, k)``.
+    sigma_inv
+        ``D^-1 = R^(-1/2)`` diagonal, ``(m,)`` or ``(B, m)``.
+    """
+
+    a: NDArray[np.float64]
+    chol_m: NDArray[np.float64]
+    g: NDArray[np.float64]
+    sigma_inv: NDArray[np.float64]
+
+    def matrix(self) -> NDArray[np.float64]:
+        """The gain ``(B, N, m)``."""
+        sigma_inv = self.sigma_inv if self.sigma_inv.ndim == 1 else self.sigma_inv[:, None, :]
+        return (self.a @ solve_lower(self.chol_m, mT(self.g))) * sigma_inv
+
+
+def _whitened_information_posterior(
+    a_factor: NDArray, g: NDArray, y: NDArray, sigma_inv: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64], FactoredGain]:
+    """Shared tail of the information-form updates: ``M = I + G^T G``, ``A = X L^-T``, ``dx``.
+
+    ``a_factor`` is the square-root factor ``X (B, N, k)`` whose directions the measurement
+    updates (``P^- = X X^T + rest``), ``g (B, m, k)`` the whitened measurement matrix of those
+    directions; returns ``dx = X M^-1 G^T D^-1 y``, ``A = X L^-T`` (``A A^T = X M^-1 X^T``) and
+    the factored gain.
+    """
+    k = g.shape[-1]
+    M = np.eye(k) + mT(g) @ g  # eigenvalues >= 1: always PD, condition <= 1 + |G|^2
+    chol_m = np.linalg.cholesky(M)
+    a = mT(solve_lower(chol_m, mT(a_factor)))  # X L^-T
+    y_white = (y * sigma_inv)[..., None]  # D^-1 y, (B, m, 1)
+    dx = (a @ solve_lower(chol_m, mT(g) @ y_white))[..., 0]  # X L^-T L^-1 G^T D^-1 y
+    return dx, a, FactoredGain(a=a, chol_m=chol_m, g=g, sigma_inv=sigma_inv)
+
+
+def information_update(
+    chol_p: NDArray, h_lead: NDArray, y: NDArray, r: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64], FactoredGain]:
+    """Linear(ized) Kalman update in information form, for a diagonal R, batched.
+
+    Parameters
+    ----------
+    chol_p
+        Lower Cholesky factor ``C`` of the prior covariance, ``(B, N, N)``.
+    h_lead
+        The first ``k`` columns of the measurement Jacobian, ``(B, m, k)``; the other ``N - k``
+        columns must be zero (the swing model's H has zero speed columns: ``k = N / 2``). Rows of
+        channels that did not arrive are zero.
+    y
+        Residual ``(B, m)``, zero where a channel did not arrive.
+    r
+        Diagonal of R, ``(m,)`` or ``(B, m)``, positive.
+
+    Returns
+    -------
+    dx
+        The correction ``K y``, ``(B, N)``.
+    P
+        The posterior covariance ``(P^-1 + H^T R^-1 H)^-1``, ``(B, N, N)``, symmetric PSD by
+        construction (a product ``W W^T``).
+    gain
+        K in factored form (`FactoredGain`; ``gain.matrix()`` forms it).
+
+    Notes
+    -----
+    The information form ``P^+ = (P^-1 + H^T R^-1 H)^-1``, ``K = P^+ H^T R^-1`` is evaluated in
+    the prior's whitened coordinates instead of through ``P^-1`` (which squares P's condition
+    number). With ``P = C C^T`` and ``G = R^(-1/2) H C``::
+
+        P^+ = C (I + G^T G)^-1 C^T,    K = C (I + G^T G)^-1 G^T R^(-1/2)
+
+    (``C^T (P^-1 + H^T R^-1 H) C = I + G^T G``). Because C is lower triangular and only the
+    first k columns of H are non-zero, ``H C = [H_k C_kk, 0]``: G has k non-zero columns, and
+    ``I + G^T G = blockdiag(M, I)`` with ``M = I_k + G_k^T G_k``. Splitting ``C = [C_1, C_2]``
+    after column k::
+
+        P^+ = A A^T + C_2 C_2^T,   A = C_1 L^-T,   L L^T = M        (C_2 C_2^T: only its
+        K y = A L^-1 G_k^T R^(-1/2) y                                 lower-right block)
+
+    The only products with m in them are ``H_k C_kk`` and ``G_k^T G_k`` (``2 m k^2`` flops each);
+    the rest is ``O(N^3)``. The factored matrix M has eigenvalues >= 1. Channels with zero rows
+    in H and zero residual add nothing (their column of K is zero), as in the standard update.
+    """
+    k = h_lead.shape[-1]
+    sigma_inv = 1.0 / np.sqrt(r)
+    sigma_col = sigma_inv[..., None] if sigma_inv.ndim == 2 else sigma_inv[:, None]
+    g = (h_lead @ chol_p[..., :k, :k]) * sigma_col  # R^(-1/2) H_k C_kk, (B, m, k)
+    dx, a, gain = _whitened_information_posterior(chol_p[..., :, :k], g, y, sigma_inv)
+    P = a @ mT(a)
+    c22 = chol_p[..., k:, k:]  # C_2 = [0; C_22]: lower triangle, rows below k only
+    P[..., k:, k:] += c22 @ mT(c22)
+    return dx, symmetrize(P), gain
+
+
+def woodbury_sample_update(
+    d_x: NDArray, d_z: NDArray, w: NDArray, r: NDArray, y: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64], FactoredGain]:
+    """Unscented (weighted-sample) Kalman update through Woodbury on ``S = Z W Z^T + R``.
+
+    Parameters
+    ----------
+    d_x
+        State deviations of the K samples from the prior mean, ``(B, K, N)``; their weighted
+        outer products must reproduce the prior, ``sum w_i dX_i dX_i^T = P^-`` (true of the
+        sigma-point sets: it is what they are built for).
+    d_z
+        Measurement deviations ``(B, K, m)``, zero in channels that did not arrive.
+    w
+        Non-negative covariance weights ``(K,)``.
+    r
+        Diagonal of R, ``(m,)`` or ``(B, m)``.
+    y
+        Residual ``(B, m)``, zero where a channel did not arrive.
+
+    Returns
+    -------
+    dx, P, gain
+        ``K y (B, N)``, the posterior ``P^- - K S K^T (B, N, N)`` and the factored gain, as in
+        `information_update`.
+
+    Notes
+    -----
+    With ``Xs = [sqrt(w_i) dX_i]`` (N x K), ``G = R^(-1/2) [sqrt(w_i) dZ_i]`` (m x K) and
+    ``M = I + G^T G`` (K x K), Woodbury gives ``S^-1 = R^(-1/2) (I - G M^-1 G^T) R^(-1/2)``, so
+    ``K = Pxz S^-1 = Xs M^-1 G^T R^(-1/2)`` and
+    ``K S K^T = K Pxz^T = Xs (I - M^-1) Xs^T``; with ``Xs Xs^T = P^-``::
+
+        P^+ = Xs M^-1 Xs^T = A A^T,   A = Xs L^-T,   L L^T = M
+
+    Neither S (m x m), Pxz nor K (N x m) is formed: the only product with m in it is
+    ``G^T G`` (``2 K^2 m`` flops), where the standard path spends four. P^+ is a product
+    ``A A^T``, PSD by construction, where ``P^- - K Pxz^T`` subtracts two large terms.
+    """
+    sqrt_w = np.sqrt(w)[:, None]
+    sigma_inv = 1.0 / np.sqrt(r)
+    sigma_row = sigma_inv[:, None, :] if sigma_inv.ndim == 2 else sigma_inv
+    g = mT(d_z * sqrt_w * sigma_row)  # (B, m, K)
+    xs = mT(d_x * sqrt_w)  # (B, N, K)
+    dx, a, gain = _whitened_information_posterior(xs, g, y, sigma_inv)
+    return dx, symmetrize(a @ mT(a)), gain

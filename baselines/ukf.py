@@ -13,9 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.base import EstimatorError, KalmanEstimator, ModelLike, Report
-from baselines.linalg import cho_solve, cholesky_pd, mT, square_root_gain, symmetrize
+from baselines.linalg import cho_solve, cholesky_pd, mT, square_root_gain, symmetrize, woodbury_sample_update
 from baselines.sigma_points import MerweSigmaPoints, SymmetricSigmaPoints
 
+UPDATES = ("standard", "information", "auto")
 
 
 class UKF(KalmanEstimator):
@@ -32,6 +33,13 @@ class UKF(KalmanEstimator):
         Parameters of the Merwe set. Defaults 1, 2, 0: no negative weight, so every
         covariance the transform forms is PSD by construction (the reasons and the
         alternatives are in `MerweSigmaPoints`).
+    update
+        Measurement-update form: ``"standard"`` (K, then ``P^- - K Pxz^T``), ``"information"``
+        (Woodbury on S, `baselines.linalg.woodbury_sample_update`: no Pxz, no K, no m-sized
+        product but ``G^T G``) or ``"auto"`` (information when there are at least as many
+        channels as sigma points). The two agree to round-off. The information form needs
+        non-negative weights and R fixed before the update, so a subclass that reweights R
+        in `_update_gain` (`baselines.robust_ukf.RobustUKF`) always takes the standard one.
     process_noise_cov, measurement_noise_cov, initial_cov
         Overrides of Q, R and the initial covariance (see `KalmanEstimator`).
 
@@ -95,7 +103,10 @@ class UKF(KalmanEstimator):
         process_noise_cov: NDArray | None = None,
         measurement_noise_cov: NDArray | None = None,
         initial_cov: NDArray | None = None,
+        update: Literal["standard", "information", "auto"] = "standard",
     ):
+        if update not in UPDATES:
+            raise EstimatorError(f"update must be one of {UPDATES}, got {update!r}")
         super().__init__(
             model, process_noise_cov=process_noise_cov, measurement_noise_cov=measurement_noise_cov,
             initial_cov=initial_cov,
@@ -109,12 +120,24 @@ class UKF(KalmanEstimator):
             raise EstimatorError(f"sigma_points must be 'merwe' or 'symmetric', got {sigma_points!r}")
         self._square_root_gain = bool(np.all(self.points.Wc >= 0.0))
         b, k, m = model.batch_size, self.points.num_sigmas, model.n_channels
+        self.update = update
+        self._information = self._use_information(update, m, k)
         self.sigmas_f = np.zeros((b, k, n))
         self.sigmas_h = np.zeros((b, k, m))
         self.z_pred = np.zeros((b, m))
         self._mask = np.ones((b, m), dtype=bool)
         self._d_z = np.zeros((b, k, m))
         self._r_used = np.broadcast_to(self.r_var, (b, m))
+
+    def _use_information(self, update: str, n_channels: int, n_sigmas: int) -> bool:
+        """Whether the updates take the Woodbury (information) form; refuses where it cannot."""
+        fixed_r = type(self)._update_gain is UKF._update_gain
+        if update == "information" and not (self._square_root_gain and fixed_r):
+            why = "a negative covariance weight" if not self._square_root_gain else "a reweighted R (_update_gain)"
+            raise EstimatorError(f"update='information' is not available with {why}; use update='standard'")
+        if update == "auto":
+            return self._square_root_gain and fixed_r and n_channels >= n_sigmas
+        return update == "information"
 
     @property
     def S(self) -> NDArray[np.float64]:
@@ -155,12 +178,20 @@ class UKF(KalmanEstimator):
 
         d_x = model.residual_x(X, x[:, None, :])
         y = np.where(mask, model.residual_z(report.z, z_pred), 0.0)
-        p_xz = mT(d_x * wc[:, None]) @ d_z  # sum Wc_i dX_i dZ_i^T, (B, 2n, m)
-        K, self._r_used = self._update_gain(d_x, d_z, p_xz, y)
-
-        self.x = x + (K @ y[..., None])[..., 0]
-        self.P = symmetrize(self.P_prior - K @ mT(p_xz))  # P^- - K S K^T
-        self.K, self.y = K, y
+        if self._information:
+            self._r_used = np.broadcast_to(self.r_var, y.shape)
+            dx, P_post, gain = woodbury_sample_update(d_x, d_z, wc, self._r_used, y)
+            # A row with nothing delivered keeps its prediction exactly (as the standard form does).
+            self.P = np.where(mask.any(axis=1)[:, None, None], P_post, self.P_prior)
+            self.x = x + dx
+            self.set_factored_gain(gain)
+        else:
+            p_xz = mT(d_x * wc[:, None]) @ d_z  # sum Wc_i dX_i dZ_i^T, (B, 2n, m)
+            K, self._r_used = self._update_gain(d_x, d_z, p_xz, y)
+            self.x = x + (K @ y[..., None])[..., 0]
+            self.P = symmetrize(self.P_prior - K @ mT(p_xz))  # P^- - K S K^T
+            self.K = K
+        self.y = y
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
 
     def _update_gain(

@@ -74,15 +74,90 @@ def electrical_power_jacobian(delta_rad: NDArray, e_mag_pu: NDArray, y_red: NDAr
     return jac
 
 
+def swing_jacobian_blocks(
+    x: NDArray, y_red: NDArray, e_mag_pu: NDArray, m: NDArray, d_pu: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The two non-trivial blocks of d(swing_rhs)/dx.
+
+    The Jacobian has the block form ``A = [[0, I], [J, diag(c)]]`` (angles first) with
+
+        J = -M^-1 dP_e/d delta   (..., n, n),  1/s^2
+        c = -D / M               (..., n),     1/s
+
+    Returns ``(J, c)``; `swing_jacobian` assembles the dense ``(..., 2n, 2n)`` matrix from them.
+    """
+    dpe = electrical_power_jacobian(delta_of(x), e_mag_pu, y_red)
+    return -dpe / m[..., :, None], -d_pu / m
+
+
 def swing_jacobian(x: NDArray, y_red: NDArray, e_mag_pu: NDArray, m: NDArray, d_pu: NDArray) -> NDArray[np.float64]:
     """d(swing_rhs)/dx, shape ``(..., 2n, 2n)``."""
-    delta = delta_of(x)
-    n = delta.shape[-1]
-    dpe = electrical_power_jacobian(delta, e_mag_pu, y_red)
-    batch = np.broadcast_shapes(dpe.shape[:-2], m.shape[:-1])
+    j, c = swing_jacobian_blocks(x, y_red, e_mag_pu, m, d_pu)
+    n = j.shape[-1]
+    batch = np.broadcast_shapes(j.shape[:-2], c.shape[:-1])
     jac = np.zeros((*batch, 2 * n, 2 * n))
     idx = np.arange(n)
     jac[..., idx, n + idx] = 1.0
-    jac[..., n:, :n] = -dpe / m[..., :, None]
-    jac[..., n + idx, n + idx] = -d_pu / m
+    jac[..., n:, :n] = j
+    jac[..., n + idx, n + idx] = c
     return jac
+
+
+#: `block_transition_jacobian` stops its series when a term's largest entry is below this
+#: fraction of the sum's (double precision round-off: further terms cannot change the sum).
+TRANSITION_SERIES_RTOL = 1e-17
+#: Most terms the series may take; ``|A T| ~ 36`` still converges within it.
+TRANSITION_SERIES_MAX_TERMS = 120
+
+
+def block_transition_jacobian(j: NDArray, c: NDArray, t_s: float) -> NDArray[np.float64]:
+    """``expm(A T)`` for the swing Jacobian ``A = [[0, I], [J, diag(c)]]``, by n x n products only.
+
+    Parameters
+    ----------
+    j
+        ``J = -M^-1 dP_e/d delta``, ``(B, n, n)``, 1/s^2 (`swing_jacobian_blocks`).
+    c
+        ``c = -D / M``, ``(B, n)``, 1/s.
+    t_s
+        Interval T, s.
+
+    Returns
+    -------
+    NDArray
+        ``F = expm(A T)``, ``(B, 2n, 2n)``: the transition matrix of the linearized swing
+        equations over T, with A held fixed.
+
+    Notes
+    -----
+    Taylor series ``F = sum_k (A T)^k / k!`` summed to round-off (terms below
+    `TRANSITION_SERIES_RTOL` of the sum). A term, split into its first and last n columns
+    ``T_k = [P_k, Q_k]`` (each 2n x n), advances by one product with J, because
+    ``[P, Q] A = [Q J, P + Q diag(c)]``::
+
+        P_{k+1} = Q_k (J T) / (k + 1),    Q_{k+1} = (P_k + Q_k diag(c)) T / (k + 1)
+
+    from ``P_0 = [I; 0]``, ``Q_0 = [0; I]``: ``2 (2n) n^2`` flops a term, where a dense product of
+    2n x 2n matrices costs ``2 (2n)^3``. The terms fall off like ``(omega T)^k / k!`` for the
+    fastest swing mode omega (``omega T ~ 0.2 .. 0.6`` at 60 reports/s: 13 to 20 terms).
+    """
+    j = np.asarray(j, dtype=np.float64)
+    n = j.shape[-1]
+    batch = np.broadcast_shapes(j.shape[:-2], np.shape(c)[:-1])
+    eye, zeros = np.broadcast_to(np.eye(n), (*batch, n, n)), np.zeros((*batch, n, n))
+    p = np.concatenate([eye, zeros], axis=-2)  # P_0, (B, 2n, n)
+    q = np.concatenate([zeros, eye], axis=-2)  # Q_0
+    jt = j * t_s
+    ct = np.asarray(c, dtype=np.float64)[..., None, :] * t_s  # diag(c) T as a column scaling
+    f_p, f_q = p.copy(), q.copy()
+    for k in range(1, TRANSITION_SERIES_MAX_TERMS + 1):
+        p, q = (q @ jt) / k, (p * t_s + q * ct) / k
+        f_p += p
+        f_q += q
+        scale = max(np.abs(f_p).max(), np.abs(f_q).max())
+        if max(np.abs(p).max(), np.abs(q).max()) <= TRANSITION_SERIES_RTOL * scale:
+            return np.concatenate([f_p, f_q], axis=-1)
+    raise ValueError(
+        f"the series for expm(A T) did not converge in {TRANSITION_SERIES_MAX_TERMS} terms "
+        f"(T = {t_s:g} s, max |J| T^2 = {np.abs(jt).max() * t_s:.3g}): the interval is too long for it"
+    )
