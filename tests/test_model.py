@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from psdse_gym.dynamics import RK4Integrator, Scenario
 from psdse_gym.dynamics.state import angle_slice, speed_slice, wrap_angle
+from psdse_gym.dynamics.swing import block_transition_jacobian, swing_jacobian, swing_jacobian_blocks
 from psdse_gym.dynamics.system import SwingSystem
 from psdse_gym.envs import DSEEnv, DSEVectorEnv
 from psdse_gym.measurements import CHANNEL_KINDS
@@ -208,3 +210,42 @@ def test_prior_is_consistent_with_the_reset_info():
     np.testing.assert_array_equal(info["prior_cov"], model.prior_cov[0])
     np.testing.assert_allclose(np.diag(model.prior_cov[0]), [0.02**2] * n + [0.3**2] * n, rtol=ROUND_OFF_RTOL)
     assert not np.array_equal(model.prior_mean[0], env.unwrapped.engine.x_true[0, 0])
+
+
+#: Block series for expm(A T) vs scipy's expm of the dense swing Jacobian (round-off).
+EXPM_RTOL = 1e-12
+#: The averaged (one-per-report) Jacobian vs the exact RK4 one along 39-bus faults at 60
+#: reports/s, relative to the largest entry (measured: 5e-5 at worst, 1e-5 typical).
+AVERAGED_JACOBIAN_RTOL = 1e-4
+
+
+def test_block_transition_jacobian_is_the_matrix_exponential(env):
+    model = env.unwrapped.model
+    rng = np.random.default_rng(RNG_SEED)
+    x = _random_states(model, rng)[0]  # (K, 2n): a batch of states
+    y = model.y_red[0, 1]  # the faulted network: the stiffest J
+    e, m, d = model.e_mag_pu[0], model.m[0], model.d_pu[0] + 0.05  # some damping in diag(c)
+    j, c = swing_jacobian_blocks(x, y, e, m, d)
+    t_s = model.report_interval_s
+    expected = np.stack([scipy.linalg.expm(a * t_s) for a in swing_jacobian(x, y, e, m, d)])
+    np.testing.assert_allclose(block_transition_jacobian(j, c, t_s), expected, rtol=0, atol=EXPM_RTOL)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"scenario": None}, {"substeps_per_report": 5}], ids=["paper", "random", "odd"])
+def test_averaged_jacobian_is_close_to_the_exact_one_on_39_bus_faults(kwargs):
+    # Along the true trajectory (fault at 1 s, cleared 2 cycles later) report by report.
+    kwargs = dict(kwargs)
+    scenario = kwargs.pop("scenario", PAPER["ieee39"])
+    env = DSEEnv(case="ieee39", scenario=scenario, episode_length_s=2.0, **kwargs)
+    env.reset(seed=SEED)
+    engine, model = env.unwrapped.engine, env.unwrapped.model
+    assert model.report_interval_s == pytest.approx(1 / 60)
+    x, stage = engine.x_true[0], engine.stage[0]
+    worst = 0.0
+    for k in range(engine.T):
+        fx, exact = model.f_jacobian(x[k : k + 1], stage[k : k + 1])
+        fx_avg, averaged = model.f_jacobian_averaged(x[k : k + 1], stage[k : k + 1])
+        np.testing.assert_array_equal(fx_avg, fx)
+        worst = max(worst, np.abs(averaged - exact).max() / np.abs(exact).max())
+    assert worst < AVERAGED_JACOBIAN_RTOL
+    assert worst > 0.0  # it is an approximation: the test would see a copy of the exact one

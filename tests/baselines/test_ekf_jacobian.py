@@ -1,0 +1,38 @@
+"""EKF with the averaged (once-per-report, block) transition Jacobian against the exact RK4
+one: the same estimates, RMSE and NEES on seeded 39-bus episodes, and the refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filter_helpers import SHORT_REPORTS, LinearGaussianModel, env_episode, run_estimator
+
+from baselines import EKF
+from baselines.base import EstimatorError
+from psdse_gym.metrics import angle_and_speed_rmse, nees, state_errors
+
+#: Relative change of each episode's angle RMSE, speed RMSE and mean NEES (measured: < 4e-5).
+METRIC_RTOL = 1e-3
+EPISODE_SEED, EPISODE_BATCH = 21, 3
+
+
+@pytest.mark.parametrize("env_id", ["psdse_gym/NewEngland39-v0", "psdse_gym/NewEngland39-Paper-v0"])
+def test_averaged_jacobian_gives_the_exact_jacobians_rmse_and_nees(env_id):
+    model, observations, truth = env_episode(env_id, EPISODE_SEED, SHORT_REPORTS, num_envs=EPISODE_BATCH)
+    metrics = {}
+    for jacobian in ("exact", "averaged"):
+        x, P = run_estimator(EKF(model, jacobian=jacobian), observations)
+        err = np.swapaxes(state_errors(x, truth), 0, 1)  # (B, T, 2n)
+        per_episode = [angle_and_speed_rmse(e) for e in err]
+        mean_nees = nees(err, np.swapaxes(P, 0, 1)).mean(axis=1)
+        metrics[jacobian] = np.column_stack([np.array(per_episode), mean_nees])  # (B, 3)
+    np.testing.assert_allclose(metrics["averaged"], metrics["exact"], rtol=METRIC_RTOL)
+    assert np.all(np.isfinite(metrics["averaged"]))
+
+
+def test_averaged_jacobian_needs_the_swing_model():
+    model = LinearGaussianModel(np.random.default_rng(0))
+    with pytest.raises(EstimatorError, match="f_jacobian_averaged"):
+        EKF(model, jacobian="averaged")
+    with pytest.raises(EstimatorError, match="jacobian must be one of"):
+        EKF(model, jacobian="pade")
