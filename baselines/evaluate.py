@@ -17,15 +17,26 @@ import json
 import platform
 import subprocess
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import psdse_gym
 from baselines.atomic import write_atomic
+from baselines.sweep import (
+    SweepConfig,
+    SweepOutcome,
+    UnitOutput,
+    canonical_kwargs,
+    code_version,
+    run_units,
+    seed_chunks,
+    spec_digest,
+)
 from psdse_gym import metrics
 from psdse_gym.dynamics.stages import PHASES
 
@@ -37,6 +48,9 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "ckf": ("baselines.ckf:CKF", {}),
     "enkf": ("baselines.enkf:EnKF", {}),
     "pf": ("baselines.pf:PF", {}),
+    "pf-bootstrap": (
+        "baselines.pf:PF", {"likelihood": "gaussian", "regularization": "roughening", "max_corrections": 1}
+    ),  # Gordon et al. (1993) as published
     "robust-ukf": ("baselines.robust_ukf:RobustUKF", {}),
     # filterpy-backed references (one filterpy object per episode: slow, for checking)
     "ekf-filterpy": ("baselines.filterpy_ref:FilterpyEKF", {}),
@@ -91,6 +105,9 @@ class EvaluationResult:
     provenance: dict[str, str]
     #: Per estimator: estimates, truths ``(E, T, 2n)`` and phases ``(E, T)``, when kept.
     trajectories: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
+    #: Unit name -> error, for the units of a sweep that kept failing (their estimators are
+    #: missing from ``estimators``).
+    failures: dict[str, str] = field(default_factory=dict)
 
     def table(self) -> str:
         """A plain-text results table."""
@@ -154,7 +171,8 @@ def provenance() -> dict[str, str]:
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10,
+            check=False,
         ).stdout.strip()
         commit += "-dirty" if dirty else ""
     except (OSError, subprocess.SubprocessError):
@@ -165,6 +183,7 @@ def provenance() -> dict[str, str]:
     return {
         "psdse_gym_version": psdse_gym.__version__,
         "git_commit": commit,
+        "code_version": code_version(),
         "numpy": np.__version__,
         "scipy": scipy.__version__,
         "gymnasium": gym.__version__,
@@ -300,6 +319,7 @@ def evaluate(
     batch_size: int = 64,
     progress: bool = False,
     keep_trajectories: bool = False,
+    sweep: SweepConfig | None = None,
     **env_kwargs: Any,
 ) -> EvaluationResult:
     """Run every estimator on the same ``episodes`` seeded episodes of ``env_id``.
@@ -318,43 +338,216 @@ def evaluate(
         Show a tqdm bar.
     keep_trajectories
         Also return estimates and truths (``result.trajectories[name]``) for plotting.
+    sweep
+        Run the (estimator, seed-chunk) units through `baselines.sweep` (on Ray, resumable
+        from a run directory, failed units retried and reported in ``result.failures``).
+        ``None``: serially, and an estimator's error is raised as it is. The numbers are the
+        same either way.
     **env_kwargs
         Passed to ``gym.make_vec`` (e.g. ``pmu=``, ``model_error=``).
     """
+    return evaluate_tasks(
+        [env_id], estimators, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress,
+        keep_trajectories=keep_trajectories, sweep=sweep, **env_kwargs,
+    )[env_id]
+
+
+def evaluate_tasks(
+    env_ids: Sequence[str],
+    estimators: Sequence[str] | Mapping[str, EstimatorFactory],
+    episodes: int = 20,
+    seed: int = 0,
+    batch_size: int = 64,
+    progress: bool = False,
+    keep_trajectories: bool = False,
+    sweep: SweepConfig | None = None,
+    **env_kwargs: Any,
+) -> dict[str, EvaluationResult]:
+    """`evaluate` on several env ids as one sweep (every unit of every task at once on Ray).
+
+    Returns ``{env_id: EvaluationResult}``; the arguments are those of `evaluate`.
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    factories = (
-        {name: estimator_factory(name) for name in estimators}
-        if not isinstance(estimators, Mapping) else dict(estimators)
-    )
-    batch = min(batch_size, episodes)
-    chunks = [(start, min(batch, episodes - start)) for start in range(0, episodes, batch)]
-    results: dict[str, EstimatorResult] = {}
-    trajectories: dict[str, dict[str, np.ndarray]] = {}
+    if isinstance(estimators, Mapping):
+        factories: dict[str, EstimatorFactory | None] = dict(estimators)
+    else:
+        unknown = [name for name in estimators if name not in ESTIMATORS]
+        if unknown:
+            raise ValueError(f"unknown estimator {unknown[0]!r}; available: {sorted(ESTIMATORS)}")
+        factories = {name: None for name in estimators}  # resolved by name where the unit runs
+    chunk = sweep.chunk_episodes if sweep is not None else None
+    reports = {env_id: _reports_per_episode(env_id, env_kwargs) if progress else 0 for env_id in env_ids}
+    units = {
+        env_id: evaluation_units(env_id, factories, episodes, seed, batch_size, chunk, keep_trajectories,
+                                 env_kwargs, reports[env_id])
+        for env_id in env_ids
+    }
+    everything = [u for task in units.values() for u in task]
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        probe = gym.make(env_id, **env_kwargs)
-        total = len(factories) * episodes * probe.unwrapped.engine.T
-        probe.close()
-        bar = tqdm(total=total, unit="report", desc=env_id.split("/")[-1])
-    for name, factory in factories.items():
+        desc = env_ids[0].split("/")[-1] if len(env_ids) == 1 else f"{len(env_ids)} tasks"
+        bar = tqdm(total=sum(u.work for u in everything), unit="report", desc=desc)
+    try:
+        outcome = run_units(everything, sweep, bar)
+    finally:
         if bar is not None:
-            bar.set_postfix_str(name)
+            bar.close()
+    meta = provenance()
+    if sweep is not None:
+        meta["sweep"] = "ray " + (sweep.ray_address or "local") if sweep.ray else "serial"
+    return {
+        env_id: assemble_evaluation(env_id, list(factories), units[env_id], outcome, episodes, seed, env_kwargs, meta)
+        for env_id in env_ids
+    }
+
+
+def _reports_per_episode(env_id: str, env_kwargs: Mapping[str, Any]) -> int:
+    probe = gym.make(env_id, **env_kwargs)
+    try:
+        return int(probe.unwrapped.engine.T)
+    finally:
+        probe.close()
+
+
+# ---------------------------------------------------------------------- work units
+@dataclass(frozen=True, eq=False)
+class EvaluationUnit:
+    """One estimator on ``episodes`` episodes from seed ``seed_start`` of one env: a unit of
+    `baselines.sweep`, run as whole batches of ``batch_size`` exactly as `evaluate` runs them.
+
+    ``factory`` (not part of the spec) overrides the estimator's lookup by name in
+    `ESTIMATORS`; ``reports_per_episode`` only sizes the progress bar.
+    """
+
+    env_id: str
+    estimator: str
+    seed_start: int
+    episodes: int
+    batch_size: int
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    keep_trajectories: bool = False
+    factory: EstimatorFactory | None = None
+    reports_per_episode: int = 0
+
+    def spec(self) -> dict[str, Any]:
+        if self.factory is None:
+            target, kwargs = ESTIMATORS[self.estimator]
+            source = f"{target} {canonical_kwargs(kwargs)}"
+        else:
+            source = f"factory {getattr(self.factory, '__module__', '?')}.{getattr(self.factory, '__qualname__', repr(self.factory))}"
+        return {
+            "kind": "evaluation", "env_id": self.env_id, "env_kwargs": canonical_kwargs(self.env_kwargs),
+            "estimator": self.estimator, "estimator_source": source, "seed_start": self.seed_start,
+            "episodes": self.episodes, "seeds": [self.seed_start, self.seed_start + self.episodes - 1],
+            "batch_size": self.batch_size, "keep_trajectories": self.keep_trajectories,
+        }
+
+    @property
+    def name(self) -> str:
+        last = self.seed_start + self.episodes - 1
+        return f"{self.env_id.split('/')[-1]}__{self.estimator}__seeds{self.seed_start}-{last}__{spec_digest(self.spec())}"
+
+    @property
+    def label(self) -> str:
+        return f"{self.estimator} seeds {self.seed_start}-{self.seed_start + self.episodes - 1}"
+
+    @property
+    def work(self) -> int:
+        return self.episodes * self.reports_per_episode
+
+    def execute(self, progress: Any = None) -> UnitOutput:
+        """Run the unit's batches; arrays ``errors``, ``nees``, ``phases`` (and ``estimates``,
+        ``truths``) over its episodes, and per batch its time, calls and diagnostics."""
+        factory = self.factory or estimator_factory(self.estimator)
         runs = []
-        for start, size in chunks:
-            envs = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point", **env_kwargs)
-            runs.append(run_episodes(envs, factory, seed + start, bar))
-            envs.close()
+        for start in range(self.seed_start, self.seed_start + self.episodes, self.batch_size):
+            size = min(self.batch_size, self.seed_start + self.episodes - start)
+            envs = gym.make_vec(self.env_id, num_envs=size, vectorization_mode="vector_entry_point", **self.env_kwargs)
+            try:
+                runs.append(run_episodes(envs, factory, start, progress))
+            finally:
+                envs.close()
+        keys = _TRAJECTORY_KEYS if self.keep_trajectories else _SCORE_KEYS
+        arrays = {key: np.concatenate([r[key] for r in runs]) for key in keys}
+        batches = [
+            {"episodes": int(r["errors"].shape[0]), "seconds": r["seconds"], "calls": r["calls"],
+             "episode_steps": r["episode_steps"], "diagnostics": _numeric(r["diagnostics"])}
+            for r in runs
+        ]
+        return UnitOutput(arrays=arrays, meta={"batches": batches})
+
+
+_SCORE_KEYS = ("errors", "nees", "phases")
+_TRAJECTORY_KEYS = _SCORE_KEYS + ("estimates", "truths")
+
+
+def _numeric(diagnostics: Mapping[str, Any]) -> dict[str, float]:
+    """The numeric diagnostics (all that `merge_diagnostics` uses), as JSON-exact floats."""
+    return {k: float(v) for k, v in diagnostics.items() if isinstance(v, (int, float, np.integer, np.floating))}
+
+
+def evaluation_units(
+    env_id: str,
+    estimators: Mapping[str, EstimatorFactory | None],
+    episodes: int,
+    seed: int,
+    batch_size: int = 64,
+    chunk_episodes: int | None = None,
+    keep_trajectories: bool = False,
+    env_kwargs: Mapping[str, Any] | None = None,
+    reports_per_episode: int = 0,
+) -> list[EvaluationUnit]:
+    """The (estimator, seed-chunk) units of one `evaluate` call, estimators in the given order.
+
+    Chunks are whole batches (`baselines.sweep.seed_chunks`), so the units reproduce the
+    serial run; ``chunk_episodes=None`` makes one unit per batch.
+    """
+    chunks = seed_chunks(seed, episodes, batch_size, chunk_episodes)
+    batch = min(batch_size, episodes)
+    return [
+        EvaluationUnit(env_id, name, start, size, batch, dict(env_kwargs or {}), keep_trajectories, factory,
+                       reports_per_episode)
+        for name, factory in estimators.items() for start, size in chunks
+    ]
+
+
+def assemble_evaluation(
+    env_id: str,
+    estimators: Sequence[str],
+    units: Sequence[EvaluationUnit],
+    outcome: SweepOutcome,
+    episodes: int,
+    seed: int,
+    env_kwargs: Mapping[str, Any],
+    meta: dict[str, str],
+) -> EvaluationResult:
+    """Score each estimator from its units' per-episode arrays, batch by batch as `evaluate`
+    does serially (so the metrics are identical); an estimator with a failed unit is left
+    out of ``estimators`` and its failed units are listed in ``failures``."""
+    results: dict[str, EstimatorResult] = {}
+    trajectories: dict[str, dict[str, np.ndarray]] = {}
+    failures: dict[str, str] = {}
+    for name in estimators:
+        mine = sorted((u for u in units if u.estimator == name), key=lambda u: u.seed_start)
+        failed = {u.name: outcome.failures[u.name] for u in mine if u.name in outcome.failures}
+        if failed or any(u.name not in outcome.outputs for u in mine):
+            failures.update(failed)
+            continue
+        runs = []
+        for unit in mine:
+            output = outcome.outputs[unit.name]
+            offset = 0
+            for batch in output.meta["batches"]:
+                rows = slice(offset, offset + batch["episodes"])
+                offset += batch["episodes"]
+                runs.append({**{k: v[rows] for k, v in output.arrays.items()}, **batch})
         results[name] = _score(name, runs, seed)
-        if keep_trajectories:
-            trajectories[name] = {
-                key: np.concatenate([r[key] for r in runs]) for key in ("estimates", "truths", "phases")
-            }
-    if bar is not None:
-        bar.close()
+        if mine and mine[0].keep_trajectories:
+            trajectories[name] = {key: np.concatenate([r[key] for r in runs]) for key in ("estimates", "truths", "phases")}
     return EvaluationResult(
         env_id=env_id, env_kwargs={k: repr(v) for k, v in env_kwargs.items()}, episodes=episodes, seed=seed,
-        estimators=results, provenance=provenance(), trajectories=trajectories,
+        estimators=results, provenance=dict(meta), trajectories=trajectories, failures=failures,
     )

@@ -1,9 +1,15 @@
 """Evaluate estimators on seeded episodes of a psdse-gym env and print a results table.
 
     python scripts/evaluate.py --env psdse_gym/NewEngland39-Paper-v0 --estimators ekf ukf --episodes 50 --seed 0
+    python scripts/evaluate.py --episodes 512 --batch-size 32 --ray             # a local Ray cluster
+    python scripts/evaluate.py --episodes 512 --batch-size 32 --ray auto        # a running cluster
 
 Writes ``runs/<name>/results.json`` and ``results.csv`` (atomically) with the package
-version, git commit, env id and kwargs, and seeds.
+version, git commit, env id and kwargs, and seeds. With ``--ray`` (or ``--run-dir``,
+``--chunk-episodes``) the work is split into (estimator, seed-chunk) units, each written to
+``<run dir>/units/`` as it finishes; rerunning the same command resumes, and units that
+keep failing are listed at the end (exit status 1). The numbers equal those of the plain
+run with the same ``--batch-size``.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from baselines.evaluate import ESTIMATORS, evaluate
+from baselines.sweep import SweepConfig
 
 
 @dataclass
@@ -27,6 +34,25 @@ class Args:
     batch_size: int = field(default=64, metadata={"help": "episodes run together in one vector env"})
     name: str = field(default="", metadata={"help": "run name (default: from env, estimators, episodes, seed)"})
     out_dir: str = field(default="runs", metadata={"help": "folder for run outputs"})
+    ray: str | None = field(default=None, metadata={
+        "help": "run the units on Ray: no value starts a local cluster, or give a cluster address ('auto', "
+                "'ray://host:10001'); needs the ray extra",
+        "nargs": "?", "const": "", "type": str,
+    })
+    num_cpus: int = field(default=0, metadata={"help": "CPUs of a local Ray cluster (0: all)"})
+    chunk_episodes: int = field(default=0, metadata={"help": "episodes per unit, a multiple of --batch-size (0: one batch)"})
+    run_dir: str = field(default="", metadata={"help": "folder of the unit files, to resume (default with --ray: runs/<name>)"})
+    retries: int = field(default=2, metadata={"help": "times a failing unit is run again before it is reported"})
+
+    def sweep(self, name: str) -> SweepConfig | None:
+        """The sweep settings, or ``None`` for the plain serial run (no sweep option given)."""
+        if self.ray is None and not self.run_dir and not self.chunk_episodes:
+            return None
+        return SweepConfig(
+            ray=self.ray is not None, ray_address=self.ray or None, num_cpus=self.num_cpus or None,
+            run_dir=self.run_dir or Path(self.out_dir) / name, chunk_episodes=self.chunk_episodes or None,
+            retries=self.retries,
+        )
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -34,6 +60,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     for f in fields(Args):
         default = f.default_factory() if callable(f.default_factory) else f.default  # type: ignore[misc]
         kwargs = {"nargs": "+"} if isinstance(default, list) else {"type": type(default)}
+        kwargs.update({k: v for k, v in f.metadata.items() if k != "help"})
         parser.add_argument(f"--{f.name.replace('_', '-')}", default=default, help=f.metadata["help"], **kwargs)
     return Args(**vars(parser.parse_args(argv)))
 
@@ -46,13 +73,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     name = args.name or f"{args.env.split('/')[-1]}-{'-'.join(args.estimators)}-{args.episodes}ep-seed{args.seed}"
     result = evaluate(
-        args.env, args.estimators, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size, progress=True
+        args.env, args.estimators, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size, progress=True,
+        sweep=args.sweep(name),
     )
     json_path, csv_path = result.save(Path(args.out_dir) / name)
     print()
     print(f"{args.env}: {args.episodes} episodes, seeds {args.seed}..{args.seed + args.episodes - 1}")
-    print(result.table())
+    if result.estimators:
+        print(result.table())
     print(f"\nwrote {json_path} and {csv_path} (commit {result.provenance['git_commit']})")
+    if result.failures:
+        print(f"\n{len(result.failures)} units failed (their estimators are left out):", file=sys.stderr)
+        for unit, error in sorted(result.failures.items()):
+            print(f"FAILED {unit}: {error}", file=sys.stderr)
+        return 1
     return 0
 
 

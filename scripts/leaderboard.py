@@ -2,10 +2,16 @@
 
     python scripts/leaderboard.py --quick          # WSCC9 tasks, 4 episodes each: minutes on 2 cores
     python scripts/leaderboard.py                  # all systems, 20 episodes each
+    python scripts/leaderboard.py --ray            # the same on a local Ray cluster (or --ray ADDRESS)
 
 Writes ``runs/leaderboard/leaderboard.md``, ``leaderboard.csv`` and ``leaderboard.png``
 (one panel per task). Rows are estimators, columns are tasks; each cell reads
 ``δ RMSE (deg) / Δω RMSE (rad/s) / NEES in band (%) / diverged (%) / µs per step``.
+
+With ``--ray`` (or ``--run-dir``, ``--chunk-episodes``) every (task, estimator, seed chunk)
+is one unit of `baselines.sweep`, written to ``<out dir>/units/`` as it finishes, so a rerun
+resumes; a unit that keeps failing shows as "failed" in its cell, is listed at the end, and
+the exit status is 1. The numbers equal those of the plain run with the same batch size.
 """
 
 from __future__ import annotations
@@ -14,11 +20,12 @@ import argparse
 import csv
 import io
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from baselines.atomic import atomic_open, write_atomic
-from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate, provenance
+from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate_tasks, provenance
+from baselines.sweep import SweepConfig
 from psdse_gym.envs.tasks import SYSTEMS, TASKS
 
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
@@ -41,12 +48,27 @@ class Args:
     seed: int = LEADERBOARD_SEED
     out_dir: str = "runs/leaderboard"
     episode_length_s: float = 0.0
+    batch_size: int = 64
+    ray: str | None = None
+    num_cpus: int = 0
+    chunk_episodes: int = 0
+    run_dir: str = ""
+    retries: int = 2
 
     def resolved(self) -> Args:
         """Fill the sizes that depend on ``--quick``."""
         systems = self.systems or (["WSCC9"] if self.quick else list(SYSTEMS))
         episodes = self.episodes or (4 if self.quick else 20)
-        return Args(self.quick, systems, self.tasks, self.estimators, episodes, self.seed, self.out_dir, self.episode_length_s)
+        return replace(self, systems=systems, episodes=episodes)
+
+    def sweep(self) -> SweepConfig | None:
+        """The sweep settings, or ``None`` for the plain serial run (no sweep option given)."""
+        if self.ray is None and not self.run_dir and not self.chunk_episodes:
+            return None
+        return SweepConfig(
+            ray=self.ray is not None, ray_address=self.ray or None, num_cpus=self.num_cpus or None,
+            run_dir=self.run_dir or self.out_dir, chunk_episodes=self.chunk_episodes or None, retries=self.retries,
+        )
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -59,6 +81,13 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--seed", type=int, default=LEADERBOARD_SEED, help="seed of episode 0 of every task")
     p.add_argument("--out-dir", default="runs/leaderboard", help="output folder")
     p.add_argument("--episode-length-s", type=float, default=0.0, help="override the episode length (tests)")
+    p.add_argument("--batch-size", type=int, default=64, help="episodes run together in one vector env")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the units on Ray: no value starts a local cluster, or a cluster address; needs the ray extra")
+    p.add_argument("--num-cpus", type=int, default=0, help="CPUs of a local Ray cluster (0: all)")
+    p.add_argument("--chunk-episodes", type=int, default=0, help="episodes per unit, a multiple of --batch-size (0: one batch)")
+    p.add_argument("--run-dir", default="", help="folder of the unit files, to resume (default with --ray: --out-dir)")
+    p.add_argument("--retries", type=int, default=2, help="times a failing unit is run again before it is reported")
     return Args(**vars(p.parse_args(argv))).resolved()
 
 
@@ -73,35 +102,43 @@ def cell(result: EvaluationResult, estimator: str) -> dict[str, float]:
     }
 
 
-def run(args: Args) -> dict[str, dict[str, dict[str, float]]]:
-    """``board[task_id][estimator] = cell metrics`` for every requested task and estimator."""
+def run(args: Args) -> tuple[dict[str, dict[str, dict[str, float]]], dict[str, str]]:
+    """``(board, failures)``: ``board[task_id][estimator] = cell metrics`` for every requested
+    task and estimator that finished, and unit name -> error for the units that kept failing."""
     unknown = [s for s in args.systems if s not in SYSTEMS] + [t for t in args.tasks if t not in TASKS]
     unknown += [e for e in args.estimators if e not in ESTIMATORS]
     if unknown:
         raise SystemExit(f"unknown systems/tasks/estimators: {unknown}")
     env_kwargs = {"episode_length_s": args.episode_length_s} if args.episode_length_s else {}
-    board: dict[str, dict[str, dict[str, float]]] = {}
-    for system in args.systems:
-        for task in args.tasks:
-            env_id = TASKS[task].env_id(system)
-            result = evaluate(env_id, args.estimators, episodes=args.episodes, seed=args.seed, progress=True, **env_kwargs)
-            board[env_id] = {name: cell(result, name) for name in args.estimators}
-    return board
+    env_ids = [TASKS[task].env_id(system) for system in args.systems for task in args.tasks]
+    sweep = args.sweep()
+    if sweep is None:  # the plain run: one task after the other, a progress bar each
+        results = {
+            env_id: evaluate_tasks([env_id], args.estimators, episodes=args.episodes, seed=args.seed,
+                                   batch_size=args.batch_size, progress=True, **env_kwargs)[env_id]
+            for env_id in env_ids
+        }
+    else:  # every unit of every task in one sweep, so a cluster is kept busy
+        results = evaluate_tasks(env_ids, args.estimators, episodes=args.episodes, seed=args.seed,
+                                 batch_size=args.batch_size, progress=True, sweep=sweep, **env_kwargs)
+    board = {env_id: {name: cell(r, name) for name in args.estimators if name in r.estimators} for env_id, r in results.items()}
+    failures = {unit: error for r in results.values() for unit, error in r.failures.items()}
+    return board, failures
 
 
 def to_markdown(board: dict[str, dict[str, dict[str, float]]], args: Args, command: str) -> str:
     meta = provenance()
     tasks = list(board)
-    estimators = list(next(iter(board.values())))
+    estimators = list(args.estimators)
     lines = [
         "# psdse-gym leaderboard",
         "",
-        f"Made by `{command}` at commit `{meta['git_commit']}` (psdse-gym {meta['psdse_gym_version']}, "
+        (f"Made by `{command}` at commit `{meta['git_commit']}` (psdse-gym {meta['psdse_gym_version']}, "
         f"numpy {meta['numpy']}, scipy {meta['scipy']}, gymnasium {meta['gymnasium']}, Python {meta['python']}) "
-        f"on {meta['date_utc']}; {args.episodes} episodes per task, seeds {args.seed}..{args.seed + args.episodes - 1}.",
+        f"on {meta['date_utc']}; {args.episodes} episodes per task, seeds {args.seed}..{args.seed + args.episodes - 1}."),
         "",
-        "Each cell: δ RMSE (deg) / Δω RMSE (rad/s) / NEES in the 95 % band (% of reports) / diverged (% of episodes) "
-        "/ µs per episode-step (batched).",
+        ("Each cell: δ RMSE (deg) / Δω RMSE (rad/s) / NEES in the 95 % band (% of reports) / diverged (% of episodes) "
+        "/ µs per episode-step (batched)."),
         "",
         "| estimator | " + " | ".join(t.split("/")[-1].removesuffix("-v0") for t in tasks) + " |",
         "|---|" + "---|" * len(tasks),
@@ -109,7 +146,10 @@ def to_markdown(board: dict[str, dict[str, dict[str, float]]], args: Args, comma
     for est in estimators:
         cells = []
         for t in tasks:
-            c = board[t][est]
+            c = board[t].get(est)
+            if c is None:
+                cells.append("failed")
+                continue
             cells.append(
                 f"{c['delta_rmse_deg']:.3f} / {c['omega_rmse_rad_s']:.4f} / {c['nees_in_band_pct']:.0f} / "
                 f"{c['diverged_pct']:.0f} / {c['us_per_step']:.0f}"
@@ -162,7 +202,7 @@ def plot(board: dict[str, dict[str, dict[str, float]]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    board = run(args)
+    board, failures = run(args)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command = "python scripts/leaderboard.py " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -172,6 +212,11 @@ def main(argv: list[str] | None = None) -> int:
     plot(board, out / "leaderboard.png")
     print(markdown)
     print(f"wrote {out}/leaderboard.md, .csv and .png")
+    if failures:
+        print(f"\n{len(failures)} units failed (their cells read 'failed'):", file=sys.stderr)
+        for unit, error in sorted(failures.items()):
+            print(f"FAILED {unit}: {error}", file=sys.stderr)
+        return 1
     return 0
 
 

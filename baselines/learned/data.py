@@ -26,9 +26,10 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -36,6 +37,15 @@ from numpy.typing import NDArray
 
 import psdse_gym
 from baselines.atomic import atomic_open
+from baselines.sweep import (
+    SweepConfig,
+    SweepError,
+    UnitOutput,
+    canonical_kwargs,
+    run_units,
+    seed_chunks,
+    spec_digest,
+)
 from psdse_gym.errors import PsdseError
 
 logger = logging.getLogger(__name__)
@@ -69,7 +79,7 @@ def canonical_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, str]:
     `ModelError`, numbers, strings) are deterministic, so two envs built with the same
     arguments give the same dict.
     """
-    return {k: repr(env_kwargs[k]) for k in sorted(env_kwargs) if k not in NON_ENV_KWARGS}
+    return canonical_kwargs({k: v for k, v in env_kwargs.items() if k not in NON_ENV_KWARGS})
 
 
 def env_identity(env: Any) -> tuple[str | None, dict[str, str]]:
@@ -255,7 +265,7 @@ def dataset_metadata(env_id: str, env_kwargs: Mapping[str, Any], seeds: range) -
 
 def generate_dataset(
     env_id: str, seeds: range, env_kwargs: Mapping[str, Any] | None = None, batch_size: int = GENERATION_BATCH,
-    progress: Any = None,
+    progress: Any = None, sweep: SweepConfig | None = None,
 ) -> EpisodeDataset:
     """Simulate the episodes ``seeds`` of ``env_id`` through the native vector env.
 
@@ -272,26 +282,90 @@ def generate_dataset(
         seeded generator).
     progress
         Optional tqdm-like bar, advanced by one per episode.
+    sweep
+        Generate the seed chunks (`DatasetUnit`) through `baselines.sweep`: on Ray, one file
+        per chunk in a run directory (resumed after a crash), failed chunks retried. ``None``:
+        serially. The arrays are the same either way.
+
+    Raises
+    ------
+    SweepError
+        If a chunk of a sweep kept failing (the finished ones stay in the run directory).
     """
     env_kwargs = dict(env_kwargs or {})
     if seeds.step != 1 or len(seeds) < 1:
         raise DatasetError(f"seeds must be a non-empty range with step 1, got {seeds!r}")
-    parts: list[dict[str, NDArray]] = []
-    structure = None
-    for start in range(seeds.start, seeds.stop, batch_size):
-        size = min(batch_size, seeds.stop - start)
-        envs = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point", **env_kwargs)
-        try:
-            parts.append(_record(envs, start))
-            structure = structure or model_structure(envs.unwrapped.model)
-        finally:
-            envs.close()
-        if progress is not None:
-            progress.update(size)
-    stacked = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    units = dataset_units(env_id, seeds, env_kwargs, batch_size, sweep.chunk_episodes if sweep is not None else None)
+    outcome = run_units(units, sweep, progress)
+    if outcome.failures:
+        raise SweepError(f"dataset generation for {env_id} seeds {seeds.start}..{seeds.stop - 1}: {outcome.summary()}")
+    parts = [outcome.outputs[u.name] for u in units]
+    stacked = {k: np.concatenate([p.arrays[k] for p in parts]) for k in parts[0].arrays}
+    structure = parts[0].meta["structure"]
     metadata = {**dataset_metadata(env_id, {**registered_kwargs(env_id), **env_kwargs}, seeds), "structure": structure}
     model = {k: stacked.pop(f"model__{k}") for k in MODEL_ARRAYS}
     return EpisodeDataset(metadata=metadata, model=model, **stacked)
+
+
+@dataclass(frozen=True, eq=False)
+class DatasetUnit:
+    """The episodes ``seed_start ..`` of one env, simulated in batches of ``batch_size``:
+    a unit of `baselines.sweep` (``execute`` returns `_record`'s arrays and the model
+    structure)."""
+
+    env_id: str
+    seed_start: int
+    episodes: int
+    batch_size: int
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def spec(self) -> dict[str, Any]:
+        return {
+            "kind": "dataset", "env_id": self.env_id, "env_kwargs": canonical_env_kwargs(self.env_kwargs),
+            "seed_start": self.seed_start, "episodes": self.episodes,
+            "seeds": [self.seed_start, self.seed_start + self.episodes - 1], "batch_size": self.batch_size,
+            "dataset_format": DATASET_FORMAT,
+        }
+
+    @property
+    def name(self) -> str:
+        last = self.seed_start + self.episodes - 1
+        return f"{self.env_id.split('/')[-1]}__dataset__seeds{self.seed_start}-{last}__{spec_digest(self.spec())}"
+
+    @property
+    def label(self) -> str:
+        return f"dataset seeds {self.seed_start}-{self.seed_start + self.episodes - 1}"
+
+    @property
+    def work(self) -> int:
+        return self.episodes
+
+    def execute(self, progress: Any = None) -> UnitOutput:
+        parts: list[dict[str, NDArray]] = []
+        structure = None
+        stop = self.seed_start + self.episodes
+        for start in range(self.seed_start, stop, self.batch_size):
+            size = min(self.batch_size, stop - start)
+            envs = gym.make_vec(self.env_id, num_envs=size, vectorization_mode="vector_entry_point", **self.env_kwargs)
+            try:
+                parts.append(_record(envs, start))
+                structure = structure or model_structure(envs.unwrapped.model)
+            finally:
+                envs.close()
+            if progress is not None:
+                progress.update(size)
+        arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        return UnitOutput(arrays=arrays, meta={"structure": structure})
+
+
+def dataset_units(
+    env_id: str, seeds: range, env_kwargs: Mapping[str, Any] | None = None, batch_size: int = GENERATION_BATCH,
+    chunk_episodes: int | None = None,
+) -> list[DatasetUnit]:
+    """The seed-chunk units of `generate_dataset` (``chunk_episodes=None``: one per batch)."""
+    chunks = seed_chunks(seeds.start, len(seeds), batch_size, chunk_episodes)
+    batch = min(batch_size, len(seeds))
+    return [DatasetUnit(env_id, start, size, batch, dict(env_kwargs or {})) for start, size in chunks]
 
 
 def _record(envs: Any, seed: int) -> dict[str, NDArray]:
@@ -333,23 +407,24 @@ def cache_path(cache_dir: str | Path, env_id: str, env_kwargs: Mapping[str, Any]
 
 def cached_dataset(
     env_id: str, seeds: range, cache_dir: str | Path | None, env_kwargs: Mapping[str, Any] | None = None,
-    regenerate: bool = False, progress: Any = None,
+    regenerate: bool = False, progress: Any = None, sweep: SweepConfig | None = None,
 ) -> EpisodeDataset:
     """Load the dataset of ``seeds`` from ``cache_dir``, or generate (and cache) it.
 
     ``cache_dir=None`` generates without caching. A cache that does not match (another
     psdse_gym version, format, env or seeds) raises `DatasetError` unless ``regenerate``,
-    which rebuilds and overwrites it.
+    which rebuilds and overwrites it. ``sweep`` generates through `baselines.sweep` (see
+    `generate_dataset`).
     """
     env_kwargs = dict(env_kwargs or {})
     if cache_dir is None:
-        return generate_dataset(env_id, seeds, env_kwargs, progress=progress)
+        return generate_dataset(env_id, seeds, env_kwargs, progress=progress, sweep=sweep)
     path = cache_path(cache_dir, env_id, env_kwargs, seeds)
     expect = dataset_metadata(env_id, {**registered_kwargs(env_id), **env_kwargs}, seeds)
     if path.exists() and not regenerate:
         logger.info("loading cached dataset %s", path)
         return EpisodeDataset.load(path, expect=expect)
-    data = generate_dataset(env_id, seeds, env_kwargs, progress=progress)
+    data = generate_dataset(env_id, seeds, env_kwargs, progress=progress, sweep=sweep)
     data.save(path)
     logger.info("wrote dataset cache %s", path)
     return data
