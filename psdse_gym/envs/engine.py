@@ -222,23 +222,34 @@ class EpisodeEngine:
             return _Draw(drawn, scale, system, _pad_mats(mats, cfg.max_stages), _pad_rows(available, cfg.max_stages), kicks)
         raise SimulationError(f"no valid episode after {MAX_DRAWS} draws from {cfg.sampler!r}")
 
-    def _simulate(self, draws: Sequence[_Draw]) -> tuple[NDArray, NDArray[np.bool_]]:
-        """Truth states ``(b, T+1, 2n)`` of the draws, in one batched run, and which lost synchronism."""
+    def _simulate(
+        self, draws: Sequence[_Draw], redrawable: NDArray[np.bool_] | None = None
+    ) -> tuple[NDArray, NDArray[np.bool_]]:
+        """Truth states ``(b, T+1, 2n)`` of the draws, in one batched run, and which lost synchronism.
+
+        ``redrawable (b,)`` marks draws that are redrawn if they lose synchronism: once every
+        draw of the batch is lost and redrawable, the run stops early (the states after that
+        report are NaN; nobody uses them). On big grids a rejected draw is the dominant cost
+        of a reset, and it is usually lost within a second or two of the fault.
+        """
         system = stack_systems([d.system for d in draws])
         kicks = np.stack([d.process_kicks for d in draws])
         integrator = RK4Integrator(system, self.config.dt_s)
-        x = np.empty((len(draws), self.T + 1, 2 * self.n))
+        x = np.full((len(draws), self.T + 1, 2 * self.n), np.nan)
         x[:, 0] = integrator.x
-        omega = speed_slice(self.n)
+        omega, delta = speed_slice(self.n), angle_slice(self.n)
+        can_stop = redrawable is not None and bool(np.all(redrawable))
+        lost = np.abs(angle_from_coi(integrator.x[:, delta], system.m)).max(axis=1) > MAX_ANGLE_FROM_COI_RAD
         # A draw that blows up overflows on its way to inf/NaN: it is rejected below, not warned about.
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(self.T):
                 integrator.step(self.config.substeps_per_report)
                 integrator.x[:, omega] += kicks[:, k]
                 x[:, k + 1] = integrator.x
-        finite = np.all(np.isfinite(x), axis=(1, 2))
-        spread = np.abs(angle_from_coi(np.where(finite[:, None, None], x, 0.0)[..., angle_slice(self.n)], system.m[:, None]))
-        lost = ~finite | (spread.max(axis=(1, 2)) > MAX_ANGLE_FROM_COI_RAD)
+                spread = np.abs(angle_from_coi(integrator.x[:, delta], system.m))
+                lost |= ~np.all(np.isfinite(integrator.x), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
+                if can_stop and lost.all():
+                    break
         return x, lost
 
     def reset(
@@ -255,8 +266,9 @@ class EpisodeEngine:
         draws = [self._draw_one(r, s, l) for r, s, l in zip(rngs, scenarios, load_scales)]
         x_true = np.empty((len(rows), self.T + 1, 2 * self.n))
         pending = list(range(len(rows)))
+        redrawable = np.array([s is None and self.config.sampler.rejects_unstable for s in scenarios])
         for _ in range(MAX_DRAWS):
-            x, lost = self._simulate([draws[i] for i in pending])
+            x, lost = self._simulate([draws[i] for i in pending], redrawable[pending])
             for j, i in enumerate(pending):
                 x_true[i] = x[j]
             redraw = [
@@ -386,10 +398,17 @@ class EpisodeEngine:
 def _measure_episode(
     delta: NDArray, e_mag: NDArray, mats: MeasurementMatrices, stage: NDArray[np.int64], layout
 ) -> NDArray[np.float64]:
-    """True measurements of one episode ``(T, m)`` with the stage of each report."""
+    """True measurements of one episode ``(T, m)`` with the stage of each report.
+
+    One batched call per stage over the reports in it: gathering a matrix per report
+    (``(T, rows, n)``) would cost T times the memory (gigabytes on ACTIVSg2000).
+    """
     kinds = tuple(k for k, _ in layout.blocks)
-    per_report = mats.take((stage,))  # (T, rows, n)
-    return measure(delta, e_mag, per_report, kinds)
+    z = np.empty((len(stage), layout.n_channels))
+    for s in np.unique(stage):
+        at = np.flatnonzero(stage == s)
+        z[at] = measure(delta[at], e_mag, mats.take((int(s),)), kinds)
+    return z
 
 
 def _only_first_stage(

@@ -1,19 +1,33 @@
 """Registered environment ids (importing `psdse_gym` registers them).
 
-=================================  ========  ==================================================
-id                                 case      episodes
-=================================  ========  ==================================================
-psdse_gym/WSCC9-v0                 wscc9     random fault-and-trip, 5 s
-psdse_gym/IEEE14-v0                ieee14    random fault-and-trip, 5 s
-psdse_gym/NewEngland39-v0          ieee39    random fault-and-trip, 5 s
-psdse_gym/WSCC9-Paper-v0           wscc9     the paper's: bolted fault at bus 8 at 1 s, line 8-9
-                                             tripped 2 cycles later; 10 s
-psdse_gym/NewEngland39-Paper-v0    ieee39    the paper's: fault at bus 4 at 1 s, line 4-14
-                                             tripped 2 cycles later; 10 s
-=================================  ========  ==================================================
+=================================  ===========  ===============================================
+id                                 case         episodes
+=================================  ===========  ===============================================
+psdse_gym/WSCC9-v0                 wscc9        random fault-and-trip, 5 s
+psdse_gym/IEEE14-v0                ieee14       random fault-and-trip, 5 s
+psdse_gym/NewEngland39-v0          ieee39       random fault-and-trip, 5 s
+psdse_gym/IEEE118-v0               ieee118      random fault-and-trip, 5 s (54 machines)
+psdse_gym/Case300-v0               case300      random fault-and-trip, 5 s (69 machines);
+                                                PMUs at generator terminals
+psdse_gym/ACTIVSg2000-v0           activsg2000  random fault-and-trip, 5 s (432 machines);
+                                                PMUs at generator terminals
+psdse_gym/WSCC9-Paper-v0           wscc9        the paper's: bolted fault at bus 8 at 1 s, line
+                                                8-9 tripped 2 cycles later; 10 s
+psdse_gym/NewEngland39-Paper-v0    ieee39       the paper's: fault at bus 4 at 1 s, line 4-14
+                                                tripped 2 cycles later; 10 s
+=================================  ===========  ===============================================
 
-All use the paper's PMU set (every bus voltage phasor plus generator P and Q, sigma 1e-2,
-60 reports/s) unless overridden with ``pmu=``. The benchmark suite's task variants
+The small systems and IEEE118-v0 use the paper's PMU set (every bus voltage phasor plus
+generator P and Q, sigma 1e-2, 60 reports/s) unless overridden with ``pmu=``. The two big
+grids have PMUs at the generator terminal buses only (``PMUConfig(placement="generators")``:
+the voltage phasor there and each unit's P and Q; 276 channels on case300 instead of 738 with
+every bus, 1 648 on ACTIVSg2000 instead of 4 864). A PMU at every one of 2000 buses is
+unrealistic, and it would make the benchmark about the measurement dimension rather than the
+machines; terminal PMUs still observe every rotor angle. Faults may hit any bus
+(a fault far from every machine is a realistic, mild episode); the sampler only trips a
+branch whose loss keeps one island, and redraws episodes that lose synchronism (the engine
+stops such a run at the report where the loss is seen, so a rejection costs part of a
+simulation, not a whole one). The benchmark suite's task variants
 (``psdse_gym/<System>-<Task>-v0``, see `psdse_gym.envs.tasks`) are registered too.
 """
 
@@ -23,6 +37,7 @@ from gymnasium.envs.registration import register, registry
 
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.envs.tasks import SYSTEMS, TASKS
+from psdse_gym.measurements.config import PMUConfig
 
 ENTRY_POINT = "psdse_gym.envs.dse_env:DSEEnv"
 VECTOR_ENTRY_POINT = "psdse_gym.envs.vector_env:DSEVectorEnv"
@@ -31,6 +46,9 @@ ENV_IDS: dict[str, dict] = {
     "psdse_gym/WSCC9-v0": {"case": "wscc9"},
     "psdse_gym/IEEE14-v0": {"case": "ieee14"},
     "psdse_gym/NewEngland39-v0": {"case": "ieee39"},
+    "psdse_gym/IEEE118-v0": {"case": "ieee118"},
+    "psdse_gym/Case300-v0": {"case": "case300", "pmu": PMUConfig(placement="generators")},
+    "psdse_gym/ACTIVSg2000-v0": {"case": "activsg2000", "pmu": PMUConfig(placement="generators")},
     "psdse_gym/WSCC9-Paper-v0": {"case": "wscc9", "scenario": Scenario.paper_wscc9(), "episode_length_s": 10.0},
     "psdse_gym/NewEngland39-Paper-v0": {"case": "ieee39", "scenario": Scenario.paper_ieee39(), "episode_length_s": 10.0},
 }

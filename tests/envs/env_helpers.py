@@ -15,8 +15,11 @@ import numpy as np
 import psdse_gym  # noqa: F401  (registers the ids)
 from psdse_gym.envs import ENV_IDS, TASK_IDS
 
+#: The large-system ids: each reset simulates 54 to 432 machines, too slow for every test of
+#: the per-id loop; tests/envs/test_large_systems.py checks them (the bigger two marked slow).
+LARGE_IDS = ("psdse_gym/IEEE118-v0", "psdse_gym/Case300-v0", "psdse_gym/ACTIVSg2000-v0")
 #: The base ids; most env tests run on these.
-ALL_IDS = tuple(ENV_IDS)
+ALL_IDS = tuple(i for i in ENV_IDS if i not in LARGE_IDS)
 #: The benchmark-suite task ids (STYLE point 15: check_env and determinism run on them too).
 TASK_ID_LIST = tuple(TASK_IDS)
 #: Episode length used where a full registered episode is not needed, s.

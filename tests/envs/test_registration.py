@@ -12,6 +12,9 @@ EXPECTED_IDS = {
     "psdse_gym/WSCC9-v0": ("wscc9", 5.0),
     "psdse_gym/IEEE14-v0": ("ieee14", 5.0),
     "psdse_gym/NewEngland39-v0": ("ieee39", 5.0),
+    "psdse_gym/IEEE118-v0": ("ieee118", 5.0),
+    "psdse_gym/Case300-v0": ("case300", 5.0),
+    "psdse_gym/ACTIVSg2000-v0": ("activsg2000", 5.0),
     "psdse_gym/WSCC9-Paper-v0": ("wscc9", 10.0),
     "psdse_gym/NewEngland39-Paper-v0": ("ieee39", 10.0),
 }
