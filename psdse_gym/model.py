@@ -67,6 +67,10 @@ class SystemModel:
         ``(B, 2n, 2n)`` Q per report.
     measurement_noise_var
         ``(m,)`` diagonal of R.
+    noise_distribution, student_t_dof
+        Shape of the measurement noise (``"gaussian"``, ``"laplace"`` or ``"student_t"``
+        with that many dof), scaled to variance R; a likelihood-based estimator (the particle
+        filter) reads it, a Gaussian filter sees only R.
     """
 
     def __init__(
@@ -78,6 +82,8 @@ class SystemModel:
         report_interval_s: float,
         n_substeps: int,
         process_noise_pu: float,
+        noise_distribution: str = "gaussian",
+        student_t_dof: float = 3.0,
     ):
         n, s, b, m = n_machines, n_stages, batch_size, layout.n_channels
         self.layout = layout
@@ -105,6 +111,8 @@ class SystemModel:
         self.prior_cov = np.tile(np.eye(2 * n), (b, 1, 1))
         self.process_noise_cov = np.tile(PROCESS_NOISE_FLOOR * np.eye(2 * n), (b, 1, 1))
         self.measurement_noise_var = layout.sigma**2
+        self.noise_distribution = str(noise_distribution)
+        self.student_t_dof = float(student_t_dof)
         self._angle_channels = np.flatnonzero(layout.is_angle)
 
     # ------------------------------------------------------------ env side

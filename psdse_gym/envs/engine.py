@@ -177,6 +177,7 @@ class EpisodeEngine:
         self.model = SystemModel(
             self.layout, self.n, config.max_stages, self.batch_size, config.pmu.report_interval_s,
             config.substeps_per_report, config.process_noise_pu,
+            noise_distribution=config.pmu.noise_distribution, student_t_dof=config.pmu.student_t_dof,
         )
         b, t1 = self.batch_size, self.T + 1
         self.x_true = np.zeros((b, t1, 2 * self.n))
@@ -198,7 +199,9 @@ class EpisodeEngine:
                 f"scenario has {system.n_stages} network stages; this env allows {self.config.max_stages} "
                 "(raise max_stages)"
             )
-        return case, pad_stages(system, self.config.max_stages), schedule
+        # The engine measures through measurement_matrices (from the schedule): the system
+        # it keeps, pads and stacks needs no (n_bus, n) reconstruction per stage.
+        return case, pad_stages(system.without_voltages(), self.config.max_stages), schedule
 
     def _draw_one(
         self, rng: np.random.Generator, scenario: Scenario | None, load_scale: float | None
@@ -299,7 +302,7 @@ class EpisodeEngine:
             else:
                 model_case = cfg.model_error.perturb(scale_loading(cfg.case, draw.load_scale), rng)
                 model_system, schedule = prepare_scenario(model_case, draw.scenario, solve_power_flow(model_case))
-                model_system = pad_stages(model_system, cfg.max_stages)
+                model_system = pad_stages(model_system.without_voltages(), cfg.max_stages)
                 mats, available = measurement_matrices(model_case, schedule, self.layout)
                 model_mats, model_available = _pad_mats(mats, cfg.max_stages), _pad_rows(available, cfg.max_stages)
             if not cfg.stage_telemetry:

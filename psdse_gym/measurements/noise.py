@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import gammaln
 
 from psdse_gym.measurements.config import PMUConfig
 
@@ -42,6 +43,26 @@ def unit_noise(rng: np.random.Generator, config: PMUConfig, shape: tuple[int, ..
         return rng.laplace(0.0, 1.0 / np.sqrt(2.0), shape)
     nu = config.student_t_dof
     return rng.standard_t(nu, shape) * np.sqrt((nu - 2.0) / nu)
+
+
+def unit_noise_log_pdf(u: NDArray, distribution: str, student_t_dof: float = 3.0) -> NDArray[np.float64]:
+    """Log density of `unit_noise` (zero mean, unit variance) at ``u``, elementwise.
+
+    The same three shapes `unit_noise` draws from, normalized: Gaussian; Laplace with scale
+    1/sqrt(2); Student-t with ``nu`` dof and scale sqrt((nu - 2) / nu). A channel of sigma s
+    has density ``exp(unit_noise_log_pdf(e / s)) / s`` at error e.
+    """
+    u = np.asarray(u, dtype=float)
+    if distribution == "gaussian":
+        return -0.5 * u**2 - 0.5 * np.log(2.0 * np.pi)
+    if distribution == "laplace":
+        return -np.sqrt(2.0) * np.abs(u) - 0.5 * np.log(2.0)
+    if distribution != "student_t":
+        raise ValueError(f"noise distribution {distribution!r} is not gaussian, laplace or student_t")
+    nu = float(student_t_dof)
+    scale = np.sqrt((nu - 2.0) / nu)
+    log_norm = gammaln((nu + 1.0) / 2.0) - gammaln(nu / 2.0) - 0.5 * np.log(nu * np.pi) - np.log(scale)
+    return log_norm - 0.5 * (nu + 1.0) * np.log1p((u / scale) ** 2 / nu)
 
 
 def draw_losses(rng: np.random.Generator, config: PMUConfig, shape: tuple[int, int]) -> NDArray[np.bool_]:

@@ -1,14 +1,16 @@
 """The benchmark suite's expected orderings, on seeded runs of the registered tasks (issue 6).
 
 * the robust UKF beats the plain UKF on ``-BadData-v0``;
-* the Kalman-type filters are consistent on ``-Clean-v0`` (mean NEES in the 95 % band of the
+* the particle filter, which weighs by the env's actual (Student-t) noise density, is not
+  worse than the UKF, which can only assume a Gaussian of the same variance, on
+  ``-HeavyTail-v0``; with the Gaussian likelihood it is no better than the UKF;
+* every filter is consistent on ``-Clean-v0`` (mean NEES in the 95 % band of the
   episode-averaged NEES, and most reports inside it).
 
-What does not hold, and is therefore not asserted: the bootstrap particle filter is not as
-good as the UKF on ``-HeavyTail-v0`` (nor on ``-Clean-v0``) at any particle count we can
-afford: 24 channels of sigma 1e-2 make the likelihood so peaked in 6 dimensions that the
-effective sample size collapses (its diagnostics say so), and its jittered covariance is
-over-cautious (NEES about 3 for 6 degrees of freedom).
+Not asserted: Gordon's bootstrap filter as published (``pf-bootstrap``) is not as good as
+the UKF at any particle count we can afford: 24 channels of sigma 1e-2 make the likelihood
+far narrower than its cloud, so its effective sample size collapses (its diagnostics say
+so). The default PF's progressive correction and kernel move are what close that gap.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 import pytest
 
 from baselines.evaluate import evaluate
+from baselines.pf import PF
+from baselines.ukf import UKF
 from psdse_gym import metrics
 
 #: Episodes and seed of the ordering runs (seeds apart from the other tests').
@@ -28,6 +32,8 @@ SHORT = {"episode_length_s": 2.0}
 BAD_DATA_MARGIN = 1.5
 #: Least share of reports whose episode-averaged NEES is inside the band (95 % if exact).
 MIN_SHARE_INSIDE = 0.75
+#: Particles of the PF in these runs (the default; 2000 gives the same errors to 2 %).
+PF_PARTICLES = 1000
 
 
 def test_robust_ukf_beats_ukf_on_bad_data():
@@ -39,7 +45,22 @@ def test_robust_ukf_beats_ukf_on_bad_data():
     assert lo <= robust.nees_mean <= hi < plain.nees_mean  # the plain UKF is overconfident there
 
 
-@pytest.mark.parametrize("estimator", ["ekf", "ukf", "ckf", "robust-ukf", "enkf"])
+def test_pf_is_not_worse_than_ukf_on_heavy_tails():
+    factories = {
+        "ukf": UKF.from_env,
+        "pf": lambda env: PF.from_env(env, n_particles=PF_PARTICLES),
+        "pf-gaussian": lambda env: PF.from_env(env, n_particles=PF_PARTICLES, likelihood="gaussian"),
+    }
+    result = evaluate("psdse_gym/WSCC9-HeavyTail-v0", factories, episodes=EPISODES, seed=SEED, **SHORT)
+    ukf, pf, gaussian = (result.estimators[k] for k in factories)
+    assert pf.rmse_delta_rad <= ukf.rmse_delta_rad and pf.rmse_omega_rad_s <= ukf.rmse_omega_rad_s
+    assert pf.divergence_rate == 0.0 and pf.diagnostics["ess_collapses"] == 0
+    # the gain comes from the likelihood: with the Gaussian one the PF is the UKF's equal, no better
+    assert gaussian.rmse_delta_rad > pf.rmse_delta_rad
+    assert abs(gaussian.rmse_delta_rad / ukf.rmse_delta_rad - 1.0) < 0.1
+
+
+@pytest.mark.parametrize("estimator", ["ekf", "ukf", "ckf", "robust-ukf", "enkf", "pf"])
 def test_filters_are_consistent_on_clean(estimator):
     result = evaluate("psdse_gym/WSCC9-Clean-v0", [estimator], episodes=EPISODES, seed=SEED, **SHORT)
     r = result.estimators[estimator]

@@ -18,6 +18,7 @@ from psdse_gym.measurements import (
     draw_losses,
     noise_variance,
     unit_noise,
+    unit_noise_log_pdf,
 )
 
 #: Sample std of the noise vs the configured sigma (the issue's 5 %).
@@ -89,6 +90,27 @@ def test_unit_noise_has_the_configured_shape(distribution, dof, reference):
         np.quantile(np.abs(draws), quantiles), reference.ppf(0.5 + np.array(quantiles) / 2), rtol=QUANTILE_RTOL
     )
     np.testing.assert_allclose(reference.std(), 1.0)
+
+
+@pytest.mark.parametrize(
+    "distribution, dof, reference",
+    [
+        ("gaussian", 3.0, stats.norm()),
+        ("laplace", 3.0, stats.laplace(scale=1 / np.sqrt(2))),
+        ("student_t", 3.0, stats.t(3.0, scale=np.sqrt(1 / 3))),
+        ("student_t", 7.5, stats.t(7.5, scale=np.sqrt(5.5 / 7.5))),
+    ],
+)
+def test_unit_noise_log_pdf_is_the_drawn_density(distribution, dof, reference):
+    # The density the particle filter weighs by is the one unit_noise draws from, normalized.
+    u = np.linspace(-30.0, 30.0, 2001)
+    np.testing.assert_allclose(unit_noise_log_pdf(u, distribution, dof), reference.logpdf(u), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(reference.std(), 1.0)
+
+
+def test_unit_noise_log_pdf_rejects_an_unknown_distribution():
+    with pytest.raises(ValueError, match="cauchy"):
+        unit_noise_log_pdf(np.zeros(3), "cauchy")
 
 
 def _burst_lengths(lost: np.ndarray) -> np.ndarray:
