@@ -195,39 +195,40 @@ class FactoredGain:
     chol_m
         ``L``, lower Cholesky factor of ``M = I + G^T G``, ``(B, k, k)``.
     g
-        ``G``, whitened measurement matrix ``(B, m, k)``.
+        Whitened measurement matrix ``(B, m, k)``: G itself, or ``W`` with ``G = W c``.
     sigma_inv
         ``D^-1 = R^(-1/2)`` diagonal, ``(m,)`` or ``(B, m)``.
+    c
+        None, or the right factor ``(B, k, k)`` of ``G = W c``.
     """
 
     a: NDArray[np.float64]
     chol_m: NDArray[np.float64]
     g: NDArray[np.float64]
     sigma_inv: NDArray[np.float64]
+    c: NDArray[np.float64] | None = None
 
     def matrix(self) -> NDArray[np.float64]:
         """The gain ``(B, N, m)``."""
         sigma_inv = self.sigma_inv if self.sigma_inv.ndim == 1 else self.sigma_inv[:, None, :]
-        return (self.a @ solve_lower(self.chol_m, mT(self.g))) * sigma_inv
+        g_t = mT(self.g) if self.c is None else mT(self.c) @ mT(self.g)
+        return (self.a @ solve_lower(self.chol_m, g_t)) * sigma_inv
 
 
-def _whitened_information_posterior(
-    a_factor: NDArray, g: NDArray, y: NDArray, sigma_inv: NDArray
-) -> tuple[NDArray[np.float64], NDArray[np.float64], FactoredGain]:
-    """Shared tail of the information-form updates: ``M = I + G^T G``, ``A = X L^-T``, ``dx``.
+def _whitened_posterior_factor(
+    a_factor: NDArray, M: NDArray, g_t_y: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Shared tail of the information-form updates: ``dx = X M^-1 G^T D^-1 y`` and ``A = X L^-T``.
 
-    ``a_factor`` is the square-root factor ``X (B, N, k)`` whose directions the measurement
-    updates (``P^- = X X^T + rest``), ``g (B, m, k)`` the whitened measurement matrix of those
-    directions; returns ``dx = X M^-1 G^T D^-1 y``, ``A = X L^-T`` (``A A^T = X M^-1 X^T``) and
-    the factored gain.
+    ``a_factor`` is the square-root factor ``X (B, N, k)`` of the directions the measurement
+    updates, ``M = I + G^T G (B, k, k)`` (eigenvalues >= 1, so always PD and its condition
+    number at most ``1 + |G|^2``), ``g_t_y = G^T D^-1 y (B, k)``. Returns ``dx``, ``A``
+    (``A A^T = X M^-1 X^T``) and ``L`` (``L L^T = M``).
     """
-    k = g.shape[-1]
-    M = np.eye(k) + mT(g) @ g  # eigenvalues >= 1: always PD, condition <= 1 + |G|^2
     chol_m = np.linalg.cholesky(M)
     a = mT(solve_lower(chol_m, mT(a_factor)))  # X L^-T
-    y_white = (y * sigma_inv)[..., None]  # D^-1 y, (B, m, 1)
-    dx = (a @ solve_lower(chol_m, mT(g) @ y_white))[..., 0]  # X L^-T L^-1 G^T D^-1 y
-    return dx, a, FactoredGain(a=a, chol_m=chol_m, g=g, sigma_inv=sigma_inv)
+    dx = (a @ solve_lower(chol_m, g_t_y[..., None]))[..., 0]  # X L^-T L^-1 G^T D^-1 y
+    return dx, a, chol_m
 
 
 def information_update(
@@ -274,19 +275,23 @@ def information_update(
         P^+ = A A^T + C_2 C_2^T,   A = C_1 L^-T,   L L^T = M        (C_2 C_2^T: only its
         K y = A L^-1 G_k^T R^(-1/2) y                                 lower-right block)
 
-    The only products with m in them are ``H_k C_kk`` and ``G_k^T G_k`` (``2 m k^2`` flops each);
-    the rest is ``O(N^3)``. The factored matrix M has eigenvalues >= 1. Channels with zero rows
+    M is formed as ``I + C_kk^T (H_k^T R^-1 H_k) C_kk``: the only product with m in it is the
+    information matrix ``H_k^T R^-1 H_k`` (``2 m k^2`` flops); the rest is ``O(N^3)``. The factored matrix M has eigenvalues >= 1. Channels with zero rows
     in H and zero residual add nothing (their column of K is zero), as in the standard update.
     """
     k = h_lead.shape[-1]
     sigma_inv = 1.0 / np.sqrt(r)
     sigma_col = sigma_inv[..., None] if sigma_inv.ndim == 2 else sigma_inv[:, None]
-    g = (h_lead @ chol_p[..., :k, :k]) * sigma_col  # R^(-1/2) H_k C_kk, (B, m, k)
-    dx, a, gain = _whitened_information_posterior(chol_p[..., :, :k], g, y, sigma_inv)
+    w = h_lead * sigma_col  # R^(-1/2) H_k, (B, m, k)
+    c11 = chol_p[..., :k, :k]
+    info_h = mT(w) @ w  # H_k^T R^-1 H_k: the one product with m in it
+    M = np.eye(k) + symmetrize(mT(c11) @ info_h @ c11)  # I + G_k^T G_k
+    g_t_y = (mT(c11) @ (mT(w) @ (y * sigma_inv)[..., None]))[..., 0]  # G_k^T D^-1 y
+    dx, a, chol_m = _whitened_posterior_factor(chol_p[..., :, :k], M, g_t_y)
     P = a @ mT(a)
     c22 = chol_p[..., k:, k:]  # C_2 = [0; C_22]: lower triangle, rows below k only
     P[..., k:, k:] += c22 @ mT(c22)
-    return dx, symmetrize(P), gain
+    return dx, symmetrize(P), FactoredGain(a=a, chol_m=chol_m, g=w, sigma_inv=sigma_inv, c=c11)
 
 
 def woodbury_sample_update(
@@ -333,5 +338,7 @@ def woodbury_sample_update(
     sigma_row = sigma_inv[:, None, :] if sigma_inv.ndim == 2 else sigma_inv
     g = mT(d_z * sqrt_w * sigma_row)  # (B, m, K)
     xs = mT(d_x * sqrt_w)  # (B, N, K)
-    dx, a, gain = _whitened_information_posterior(xs, g, y, sigma_inv)
-    return dx, symmetrize(a @ mT(a)), gain
+    M = np.eye(g.shape[-1]) + mT(g) @ g
+    g_t_y = (mT(g) @ (y * sigma_inv)[..., None])[..., 0]
+    dx, a, chol_m = _whitened_posterior_factor(xs, M, g_t_y)
+    return dx, symmetrize(a @ mT(a)), FactoredGain(a=a, chol_m=chol_m, g=g, sigma_inv=sigma_inv)

@@ -104,8 +104,8 @@ def swing_jacobian(x: NDArray, y_red: NDArray, e_mag_pu: NDArray, m: NDArray, d_
 
 
 #: `block_transition_jacobian` stops its series when a term's largest entry is below this
-#: fraction of the sum's (double precision round-off: further terms cannot change the sum).
-TRANSITION_SERIES_RTOL = 1e-17
+#: fraction of the sum's (about 100 ulps: the next terms are ~1e-3 of it again).
+TRANSITION_SERIES_RTOL = 1e-14
 #: Most terms the series may take; ``|A T| ~ 36`` still converges within it.
 TRANSITION_SERIES_MAX_TERMS = 120
 
@@ -130,33 +130,35 @@ def block_transition_jacobian(j: NDArray, c: NDArray, t_s: float) -> NDArray[np.
 
     Notes
     -----
-    Taylor series ``F = sum_k (A T)^k / k!`` summed to round-off (terms below
-    `TRANSITION_SERIES_RTOL` of the sum). A term, split into its first and last n columns
-    ``T_k = [P_k, Q_k]`` (each 2n x n), advances by one product with J, because
-    ``[P, Q] A = [Q J, P + Q diag(c)]``::
+    Taylor series ``F = sum_k (A T)^k / k!``, summed until a term falls below
+    `TRANSITION_SERIES_RTOL` of the sum. Only the top block row ``[U, V] = [F_11, F_12]`` is
+    summed: F is a polynomial in A, so ``F A = A F``, whose top block rows read
+    ``F_21 = F_12 J`` and ``F_22 = F_11 + F_12 diag(c)``. The top row of a term advances by one
+    n x n product, because ``[p, q] A = [q J, p + q diag(c)]``::
 
-        P_{k+1} = Q_k (J T) / (k + 1),    Q_{k+1} = (P_k + Q_k diag(c)) T / (k + 1)
+        p_{k+1} = q_k (J T) / (k + 1),    q_{k+1} = (p_k + q_k diag(c)) T / (k + 1)
 
-    from ``P_0 = [I; 0]``, ``Q_0 = [0; I]``: ``2 (2n) n^2`` flops a term, where a dense product of
-    2n x 2n matrices costs ``2 (2n)^3``. The terms fall off like ``(omega T)^k / k!`` for the
-    fastest swing mode omega (``omega T ~ 0.2 .. 0.6`` at 60 reports/s: 13 to 20 terms).
+    from ``p_0 = I``, ``q_0 = 0``: ``2 n^3`` flops a term (a dense product of 2n x 2n matrices
+    costs ``16 n^3``), plus one product for ``F_21``. The terms fall off like
+    ``(omega T)^k / k!`` for the fastest swing mode omega (``omega T ~ 0.2 .. 0.6`` at 60
+    reports/s: 12 to 16 terms).
     """
     j = np.asarray(j, dtype=np.float64)
     n = j.shape[-1]
     batch = np.broadcast_shapes(j.shape[:-2], np.shape(c)[:-1])
-    eye, zeros = np.broadcast_to(np.eye(n), (*batch, n, n)), np.zeros((*batch, n, n))
-    p = np.concatenate([eye, zeros], axis=-2)  # P_0, (B, 2n, n)
-    q = np.concatenate([zeros, eye], axis=-2)  # Q_0
+    p = np.broadcast_to(np.eye(n), (*batch, n, n))
+    q = np.zeros((*batch, n, n))
     jt = j * t_s
     ct = np.asarray(c, dtype=np.float64)[..., None, :] * t_s  # diag(c) T as a column scaling
-    f_p, f_q = p.copy(), q.copy()
+    u, v = p.copy(), q.copy()
     for k in range(1, TRANSITION_SERIES_MAX_TERMS + 1):
         p, q = (q @ jt) / k, (p * t_s + q * ct) / k
-        f_p += p
-        f_q += q
-        scale = max(np.abs(f_p).max(), np.abs(f_q).max())
-        if max(np.abs(p).max(), np.abs(q).max()) <= TRANSITION_SERIES_RTOL * scale:
-            return np.concatenate([f_p, f_q], axis=-1)
+        u += p
+        v += q
+        if max(np.abs(p).max(), np.abs(q).max()) <= TRANSITION_SERIES_RTOL * max(np.abs(u).max(), np.abs(v).max()):
+            c_row = np.asarray(c, dtype=np.float64)[..., None, :]
+            bottom = np.concatenate([v @ j, u + v * c_row], axis=-1)  # [F_12 J, F_11 + F_12 diag(c)]
+            return np.concatenate([np.concatenate([u, v], axis=-1), bottom], axis=-2)
     raise ValueError(
         f"the series for expm(A T) did not converge in {TRANSITION_SERIES_MAX_TERMS} terms "
         f"(T = {t_s:g} s, max |J| T^2 = {np.abs(jt).max() * t_s:.3g}): the interval is too long for it"
