@@ -398,6 +398,7 @@ def evaluate_tasks(
     meta = provenance()
     if sweep is not None:
         meta["sweep"] = "ray " + (sweep.ray_address or "local") if sweep.ray else "serial"
+        meta["unit_code_versions"] = ", ".join(outcome.code_versions)
     return {
         env_id: assemble_evaluation(env_id, list(factories), units[env_id], outcome, episodes, seed, env_kwargs, meta)
         for env_id in env_ids

@@ -20,7 +20,8 @@ or as Ray tasks (``ray=True``: a local cluster, or ``ray_address`` of a running 
 seeds, library versions, host); a rerun loads the units whose file is there and whose spec
 matches, and redoes only the missing ones (a partial or unreadable file counts as missing).
 A unit whose file holds another spec (other code, other package version) is refused with a
-`SweepError`, never silently mixed in. A unit that raises is retried ``retries`` times and
+`SweepError`, never silently mixed in; the code version each unit ran with is recorded, and
+one that differs from the sweep's (another checkout on a node) is logged as a warning. A unit that raises is retried ``retries`` times and
 then reported by name with its error, while the other units complete.
 
 The result of a unit must not depend on where it runs or on which other units exist: units
@@ -106,22 +107,29 @@ def spec_digest(spec: Mapping[str, Any], length: int = 10) -> str:
 
 def code_version() -> str:
     """``<psdse_gym version>+<digest>`` of every source, case-data and checkpoint file of the
-    installed `psdse_gym` and `baselines` packages.
+    installed `psdse_gym` and `baselines` packages (`source_digest`).
 
     Unlike the git commit this sees uncommitted edits, and it is the same on every node of a
     cluster that runs the same code, so a unit computed by other code is recognised.
     """
     import baselines
 
+    roots = {package.__name__: Path(package.__file__).resolve().parent for package in (psdse_gym, baselines)}
+    return f"{psdse_gym.__version__}+{source_digest(roots)}"
+
+
+def source_digest(roots: Mapping[str, Path], suffixes: Sequence[str] = _CODE_SUFFIXES) -> str:
+    """A 16-hex-digit digest of the files with ``suffixes`` under each named root (their
+    paths relative to the root and their bytes; ``__pycache__`` left out)."""
     digest = hashlib.sha256()
-    for package in (psdse_gym, baselines):
-        root = Path(package.__file__).resolve().parent
-        for path in sorted(p for p in root.rglob("*") if p.suffix in _CODE_SUFFIXES and p.is_file()):
-            if "__pycache__" in path.parts:
+    for label in sorted(roots):
+        root = Path(roots[label])
+        for path in sorted(p for p in root.rglob("*") if p.suffix in suffixes and p.is_file()):
+            if "__pycache__" in path.relative_to(root).parts:
                 continue
-            digest.update(f"{package.__name__}/{path.relative_to(root).as_posix()}\0".encode())
+            digest.update(f"{label}/{path.relative_to(root).as_posix()}\0".encode())
             digest.update(path.read_bytes())
-    return f"{psdse_gym.__version__}+{digest.hexdigest()[:16]}"
+    return digest.hexdigest()[:16]
 
 
 def worker_provenance() -> dict[str, str]:
@@ -390,6 +398,11 @@ class SweepOutcome:
         Unit name -> attempts made by this call.
     """
 
+    @property
+    def code_versions(self) -> list[str]:
+        """The code versions the finished units ran with (one, unless code changed under the sweep)."""
+        return sorted({str(o.provenance.get("code_version")) for o in self.outputs.values()})
+
     outputs: dict[str, UnitOutput] = field(default_factory=dict)
     failures: dict[str, str] = field(default_factory=dict)
     executed: list[str] = field(default_factory=list)
@@ -461,11 +474,6 @@ def run_units(units: Sequence[Unit], config: SweepConfig | None = None, progress
                 outcome.attempts[unit.name] = 1
             while executor.pending():
                 unit, result, advanced = executor.next_done()
-                if isinstance(result, UnitOutput) and result.provenance.get("code_version") != version:
-                    result = _Failure(
-                        f"the worker runs code version {result.provenance.get('code_version')!r}, this sweep "
-                        f"{version!r}: install the same checkout on every node"
-                    )
                 if isinstance(result, _Failure):
                     logger.warning("unit %s failed (attempt %d): %s\n%s", unit.name, outcome.attempts[unit.name],
                                    result.error, result.traceback)
@@ -475,6 +483,13 @@ def run_units(units: Sequence[Unit], config: SweepConfig | None = None, progress
                     else:
                         outcome.failures[unit.name] = result.error
                     continue
+                ran_with = result.provenance.get("code_version")
+                if ran_with != version:
+                    # Other code on a node, or files edited since the sweep began. Recorded in the
+                    # unit's provenance and in `code_versions`, not fatal: the code a worker runs
+                    # is what it imported, which a digest of the files now cannot prove either way.
+                    logger.warning("unit %s ran with code version %s; the sweep has %s (same checkout on every "
+                                   "node?)", unit.name, ran_with, version)
                 if store is not None:
                     store.save(unit, specs[unit.name], result)
                 outcome.outputs[unit.name] = result

@@ -3,7 +3,9 @@ for bit, finished units are written and resumed, failing units are retried and r
 
 References: `evaluate` and `generate_dataset` without a sweep (the plain serial loops).
 Executions are counted through a file that the estimator factory appends to, so the count
-holds across Ray worker processes.
+holds across Ray worker processes. The sweep's code version is pinned in every test
+(`pinned_code_version`): the real one digests the package files, which may be edited while
+the suite runs; `source_digest` is tested on its own.
 """
 
 from __future__ import annotations
@@ -16,17 +18,34 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import psdse_gym
 from baselines import sweep as sweep_module
 from baselines.evaluate import estimator_factory, evaluate
 from baselines.learned.data import generate_dataset
-from baselines.sweep import SweepConfig, SweepError, UnitStore, import_ray, seed_chunks
+from baselines.sweep import (
+    SweepConfig,
+    SweepError,
+    UnitStore,
+    import_ray,
+    seed_chunks,
+    source_digest,
+)
 
 ENV = "psdse_gym/WSCC9-Paper-v0"
-SHORT = {"episode_length_s": 1.25}
+SHORT = {"episode_length_s": 1.25}  # through the fault and the clearing
+TINY = {"episode_length_s": 0.5}  # pre-fault only: for the bookkeeping tests
 #: Per-episode rows and aggregates compared exactly; the timings are not results.
 TIMING_KEYS = ("us_per_episode_step", "us_per_batched_call")
 #: A small local cluster (2 CPUs, small object store, quiet workers), as the tests run it.
 RAY_TEST_CLUSTER = {"num_cpus": 2, "include_dashboard": False, "object_store_memory": 200 * 1024**2, "log_to_driver": False}
+
+
+PINNED_CODE_VERSION = "0.0.0+pinned"
+
+
+@pytest.fixture(autouse=True)
+def pinned_code_version(monkeypatch):
+    monkeypatch.setattr(sweep_module, "code_version", lambda: PINNED_CODE_VERSION)
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +116,7 @@ def test_a_serial_sweep_equals_the_plain_run(serial, tmp_path):
 def test_resume_redoes_only_missing_or_broken_units(tmp_path):
     log, run_dir = tmp_path / "calls.log", tmp_path / "run"
     config = SweepConfig(run_dir=run_dir, chunk_episodes=1)
-    first = evaluate(ENV, {"ekf": counting("ekf", log)}, episodes=4, seed=3, batch_size=1, sweep=config, **SHORT)
+    first = evaluate(ENV, {"ekf": counting("ekf", log)}, episodes=4, seed=3, batch_size=1, sweep=config, **TINY)
     assert executions(log, "ekf") == 4
     files = sorted((run_dir / "units").glob("*.npz"))
     assert len(files) == 4
@@ -105,28 +124,42 @@ def test_resume_redoes_only_missing_or_broken_units(tmp_path):
     files[0].unlink()
     files[1].write_bytes(files[1].read_bytes()[:100])
     (run_dir / "units" / f".{files[2].name}.abc.tmp").write_bytes(b"partial")
-    again = evaluate(ENV, {"ekf": counting("ekf", log)}, episodes=4, seed=3, batch_size=1, sweep=config, **SHORT)
+    again = evaluate(ENV, {"ekf": counting("ekf", log)}, episodes=4, seed=3, batch_size=1, sweep=config, **TINY)
     assert executions(log, "ekf") == 4 + 2
     assert numbers(again) == numbers(first)
-    third = evaluate(ENV, {"ekf": counting("ekf", log)}, episodes=4, seed=3, batch_size=1, sweep=config, **SHORT)
+    third = evaluate(ENV, {"ekf": counting("ekf", log)}, episodes=4, seed=3, batch_size=1, sweep=config, **TINY)
     assert executions(log, "ekf") == 6 and numbers(third) == numbers(first)
 
 
 def test_unit_files_carry_spec_and_provenance_and_other_code_is_refused(tmp_path, monkeypatch):
     config = SweepConfig(run_dir=tmp_path, chunk_episodes=2)
-    evaluate(ENV, ["ekf"], episodes=2, seed=11, batch_size=2, sweep=config, **SHORT)
+    evaluate(ENV, ["ekf"], episodes=2, seed=11, batch_size=2, sweep=config, **TINY)
     (path,) = (tmp_path / "units").glob("*.npz")
     with np.load(path, allow_pickle=False) as data:
         spec = json.loads(str(data["__spec__"]))
         prov = json.loads(str(data["__provenance__"]))
         assert data["errors"].shape[0] == 2
     assert (spec["env_id"], spec["estimator"], spec["seeds"], spec["batch_size"]) == (ENV, "ekf", [11, 12], 2)
-    assert spec["code_version"] == sweep_module.code_version() == prov["code_version"]
+    assert spec["code_version"] == PINNED_CODE_VERSION == prov["code_version"]
     assert spec["psdse_gym_version"] and prov["numpy"] == np.__version__ and prov["host"]
     assert json.loads((tmp_path / "failures.json").read_text(encoding="utf-8")) == {}
     monkeypatch.setattr(sweep_module, "code_version", lambda: "0.0.0+other")
     with pytest.raises(SweepError, match="code_version: file .* this sweep '0.0.0\\+other'"):
-        evaluate(ENV, ["ekf"], episodes=2, seed=11, batch_size=2, sweep=config, **SHORT)
+        evaluate(ENV, ["ekf"], episodes=2, seed=11, batch_size=2, sweep=config, **TINY)
+
+
+def test_the_code_version_digests_code_data_and_checkpoints_only(tmp_path):
+    (tmp_path / "pkg" / "__pycache__").mkdir(parents=True)
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "case.m").write_text("mpc = 1;\n")
+    roots = {"pkg": tmp_path / "pkg"}
+    first = source_digest(roots)
+    (tmp_path / "pkg" / "notes.txt").write_text("not code")
+    (tmp_path / "pkg" / "__pycache__" / "a.py").write_text("cached")
+    assert source_digest(roots) == first
+    (tmp_path / "pkg" / "case.m").write_text("mpc = 2;\n")
+    assert source_digest(roots) != first
+    assert len(first) == 16 and int(first, 16) >= 0
 
 
 def test_a_truncated_unit_file_reads_as_missing(tmp_path):
@@ -151,7 +184,7 @@ def test_a_failing_unit_is_retried_then_reported_and_the_rest_completes(tmp_path
         "broken": counting("ukf", tmp_path / "broken.log", fail_first=99),
     }
     result = evaluate(ENV, estimators, episodes=2, seed=0, batch_size=1,
-                      sweep=SweepConfig(run_dir=tmp_path / "run", retries=2), **SHORT)
+                      sweep=SweepConfig(run_dir=tmp_path / "run", retries=2), **TINY)
     assert set(result.estimators) == {"ekf", "flaky"}
     assert executions(tmp_path / "flaky.log", "ekf") == 3  # 2 units, one retried once
     assert executions(tmp_path / "broken.log", "ukf") == 2 * 3  # 2 units x (1 + 2 retries)
@@ -164,7 +197,7 @@ def test_a_failing_unit_is_retried_then_reported_and_the_rest_completes(tmp_path
 
 def test_without_a_sweep_the_first_error_is_raised_as_it_is(tmp_path):
     with pytest.raises(RuntimeError, match="injected failure 1 of ekf"):
-        evaluate(ENV, {"ekf": counting("ekf", tmp_path / "log", fail_first=1)}, episodes=1, **SHORT)
+        evaluate(ENV, {"ekf": counting("ekf", tmp_path / "log", fail_first=1)}, episodes=1, **TINY)
 
 
 # ---------------------------------------------------------------------- the optional extra
@@ -173,7 +206,7 @@ def test_a_missing_ray_names_the_extra(monkeypatch):
     with pytest.raises(ImportError, match=r"psdse-gym\[ray\]"):
         import_ray()
     with pytest.raises(ImportError, match=r"psdse-gym\[ray\]"):
-        evaluate(ENV, ["ekf"], episodes=1, sweep=SweepConfig(ray=True), **SHORT)
+        evaluate(ENV, ["ekf"], episodes=1, sweep=SweepConfig(ray=True), **TINY)
 
 
 def test_the_packages_do_not_import_ray():
@@ -185,7 +218,7 @@ def test_the_packages_do_not_import_ray():
 
 
 # ---------------------------------------------------------------------- on a local Ray cluster
-def test_ray_equals_serial_and_resumes(ray_cluster, serial, tmp_path):
+def test_ray_equals_serial_and_resumes(ray_cluster, serial, tmp_path, caplog):
     log, run_dir = tmp_path / "calls.log", tmp_path / "run"
     estimators = {"ekf": counting("ekf", log), "enkf": counting("enkf", log)}
     config = SweepConfig(ray=True, run_dir=run_dir, chunk_episodes=2)
@@ -195,6 +228,10 @@ def test_ray_equals_serial_and_resumes(ray_cluster, serial, tmp_path):
         np.testing.assert_array_equal(on_ray.trajectories[name]["estimates"], serial.trajectories[name]["estimates"])
     assert (executions(log, "ekf"), executions(log, "enkf")) == (2, 2)
     assert on_ray.provenance["sweep"] == "ray local"
+    # the workers' own (unpinned) code version is recorded, and the difference logged
+    worker_versions = on_ray.provenance["unit_code_versions"].split(", ")
+    assert all(v.startswith(f"{psdse_gym.__version__}+") and v != PINNED_CODE_VERSION for v in worker_versions)
+    assert "ran with code version" in caplog.text
     files = sorted((run_dir / "units").glob("*.npz"))
     files[0].unlink()
     files[3].write_bytes(b"")
@@ -208,7 +245,7 @@ def test_ray_retries_and_reports_a_failing_unit(ray_cluster, tmp_path):
         "flaky": counting("ekf", tmp_path / "flaky.log", fail_first=1),
         "broken": counting("ekf", tmp_path / "broken.log", fail_first=99),
     }
-    result = evaluate(ENV, estimators, episodes=1, seed=0, batch_size=1, sweep=SweepConfig(ray=True, retries=1), **SHORT)
+    result = evaluate(ENV, estimators, episodes=1, seed=0, batch_size=1, sweep=SweepConfig(ray=True, retries=1), **TINY)
     assert list(result.estimators) == ["flaky"]
     assert executions(tmp_path / "flaky.log", "ekf") == 2 and executions(tmp_path / "broken.log", "ekf") == 2
     ((name, error),) = result.failures.items()
