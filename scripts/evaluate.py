@@ -15,12 +15,13 @@ run with the same ``--batch-size``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from baselines.evaluate import ESTIMATORS, evaluate
-from baselines.sweep import SweepConfig
+from baselines.sweep import SweepConfig, SweepError
 
 
 @dataclass
@@ -34,6 +35,7 @@ class Args:
     batch_size: int = field(default=64, metadata={"help": "episodes run together in one vector env"})
     name: str = field(default="", metadata={"help": "run name (default: from env, estimators, episodes, seed)"})
     out_dir: str = field(default="runs", metadata={"help": "folder for run outputs"})
+    env_kwargs: str = field(default="{}", metadata={"help": "extra env arguments as JSON, e.g. '{\"episode_length_s\": 2.0}'"})
     ray: str | None = field(default=None, metadata={
         "help": "run the units on Ray: no value starts a local cluster, or give a cluster address ('auto', "
                 "'ray://host:10001'); needs the ray extra",
@@ -72,10 +74,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"unknown estimators {unknown}; available: {sorted(ESTIMATORS)}", file=sys.stderr)
         return 2
     name = args.name or f"{args.env.split('/')[-1]}-{'-'.join(args.estimators)}-{args.episodes}ep-seed{args.seed}"
-    result = evaluate(
-        args.env, args.estimators, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size, progress=True,
-        sweep=args.sweep(name),
-    )
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except ValueError:
+        env_kwargs = None
+    if not isinstance(env_kwargs, dict):
+        print(f"--env-kwargs must be a JSON object, got {args.env_kwargs!r}", file=sys.stderr)
+        return 2
+    try:
+        result = evaluate(
+            args.env, args.estimators, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,
+            progress=True, sweep=args.sweep(name), **env_kwargs,
+        )
+    except SweepError as exc:  # a bad sweep option, or a run directory of other results
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     json_path, csv_path = result.save(Path(args.out_dir) / name)
     print()
     print(f"{args.env}: {args.episodes} episodes, seeds {args.seed}..{args.seed + args.episodes - 1}")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from baselines.atomic import atomic_open, write_atomic
 from baselines.evaluate import ESTIMATORS, EvaluationResult, evaluate_tasks, provenance
-from baselines.sweep import SweepConfig
+from baselines.sweep import SweepConfig, SweepError
 from psdse_gym.envs.tasks import SYSTEMS, TASKS
 
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
@@ -202,7 +202,11 @@ def plot(board: dict[str, dict[str, dict[str, float]]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    board, failures = run(args)
+    try:
+        board, failures = run(args)
+    except SweepError as exc:  # a bad sweep option, or a run directory of other results
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command = "python scripts/leaderboard.py " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from baselines import sweep as sweep_module
+from baselines.evaluate import ESTIMATORS
 from psdse_gym.envs.tasks import TASKS
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "leaderboard.py"
@@ -39,3 +41,30 @@ def test_every_estimator_and_task_is_on_the_board(leaderboard, tmp_path):
     }
     assert (tmp_path / "leaderboard.png").stat().st_size > 0
     assert "commit" in markdown and "numpy" in markdown  # versions that made it
+
+
+def read_csv(path: Path) -> dict[str, dict[str, str]]:
+    with path.open(encoding="utf-8") as handle:
+        return {r["estimator"]: {k: v for k, v in r.items() if k != "us_per_step"} for r in csv.DictReader(handle)}
+
+
+def test_a_sweep_resumes_gives_the_plain_numbers_and_marks_failed_cells(leaderboard, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sweep_module, "code_version", lambda: "0.0.0+pinned")  # files may change under the suite
+    monkeypatch.setitem(ESTIMATORS, "broken", ("baselines.ekf:NoSuchFilter", {}))
+    common = ["--systems", "WSCC9", "--tasks", next(iter(TASKS)), "--episodes", "2", "--batch-size", "1",
+              "--episode-length-s", "0.5"]
+    assert leaderboard.main([*common, "--estimators", "ekf", "--out-dir", str(tmp_path / "plain")]) == 0
+    assert not (tmp_path / "plain" / "units").exists()
+    swept = [*common, "--estimators", "ekf", "broken", "--out-dir", str(tmp_path / "swept"), "--retries", "0",
+             "--chunk-episodes", "2"]
+    assert leaderboard.main(swept) == 1
+    err = capsys.readouterr().err
+    assert "FAILED WSCC9-" in err and "__broken__" in err and "AttributeError" in err
+    markdown = (tmp_path / "swept" / "leaderboard.md").read_text(encoding="utf-8")
+    assert next(line for line in markdown.splitlines() if line.startswith("| broken |")) == "| broken | failed |"
+    assert read_csv(tmp_path / "swept" / "leaderboard.csv") == read_csv(tmp_path / "plain" / "leaderboard.csv")
+    (unit,) = (tmp_path / "swept" / "units").glob("*__ekf__*.npz")
+    stamp = unit.stat().st_mtime_ns
+    assert leaderboard.main(swept) == 1  # the ekf unit resumed, the broken one tried again
+    assert unit.stat().st_mtime_ns == stamp
+    assert read_csv(tmp_path / "swept" / "leaderboard.csv") == read_csv(tmp_path / "plain" / "leaderboard.csv")

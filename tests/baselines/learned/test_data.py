@@ -110,3 +110,46 @@ def test_overlapping_splits_are_refused():
         SeedSplits(train=range(0, 20), validation=range(30, 35))  # the default test range holds 0..
     with pytest.raises(DatasetError, match="non-empty"):
         SeedSplits(train=range(10, 10), validation=range(30, 35), test=range(0, 5))
+
+
+def test_generation_in_units_equals_serial_and_resumes_from_its_run_directory(small, tmp_path, monkeypatch):
+    """Seed-chunk units (`DatasetUnit`, as on Ray) give the serial arrays; a rerun after a crash
+    computes only the chunks whose file is missing."""
+    from baselines import sweep as sweep_module
+    from baselines.sweep import SweepConfig
+
+    monkeypatch.setattr(sweep_module, "code_version", lambda: "0.0.0+pinned")  # files may change under the suite
+    batches = []
+    record = data_module._record
+    monkeypatch.setattr(data_module, "_record", lambda envs, seed: batches.append(seed) or record(envs, seed))
+    config = SweepConfig(run_dir=tmp_path, chunk_episodes=1)
+    swept = generate_dataset(TINY_ENV, SEEDS, TINY_KWARGS, batch_size=1, sweep=config)
+    assert batches == list(SEEDS)
+    for name in ("seeds", "z", "mask", "stage", "t_s", "x_true", "prior_mean"):
+        np.testing.assert_array_equal(getattr(swept, name), getattr(small, name))
+    for name, value in small.model.items():
+        np.testing.assert_array_equal(swept.model[name], value)
+    assert swept.metadata == small.metadata
+    files = sorted((tmp_path / "units").glob("*.npz"))
+    files[1].unlink()
+    again = generate_dataset(TINY_ENV, SEEDS, TINY_KWARGS, batch_size=1, sweep=config)
+    assert batches == [*SEEDS, SEEDS[1]]
+    np.testing.assert_array_equal(again.x_true, small.x_true)
+
+
+def test_a_chunk_that_keeps_failing_fails_the_dataset_by_name(tmp_path, monkeypatch):
+    from baselines import sweep as sweep_module
+    from baselines.sweep import SweepConfig, SweepError
+
+    monkeypatch.setattr(sweep_module, "code_version", lambda: "0.0.0+pinned")
+    record = data_module._record
+
+    def flaky(envs, seed):
+        if seed == SEEDS[2]:
+            raise RuntimeError(f"no episode {seed}")
+        return record(envs, seed)
+
+    monkeypatch.setattr(data_module, "_record", flaky)
+    with pytest.raises(SweepError, match=rf"FAILED .*__dataset__seeds{SEEDS[2]}-{SEEDS[2]}__.*RuntimeError: no episode"):
+        generate_dataset(TINY_ENV, SEEDS, TINY_KWARGS, batch_size=1, sweep=SweepConfig(run_dir=tmp_path, retries=1))
+    assert len(list((tmp_path / "units").glob("*.npz"))) == 2  # the finished chunks are kept

@@ -1,0 +1,75 @@
+"""The evaluate script: the plain run as before, and the sweep options (run directory,
+resume, failures listed with exit status 1) giving the plain run's numbers."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from baselines import sweep as sweep_module
+from baselines.evaluate import ESTIMATORS
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "evaluate.py"
+COMMON = ["--env", "psdse_gym/WSCC9-Paper-v0", "--episodes", "2", "--batch-size", "1", "--seed", "4",
+          "--env-kwargs", '{"episode_length_s": 0.5}']
+TIMING_KEYS = ("us_per_episode_step", "us_per_batched_call")
+
+
+@pytest.fixture(autouse=True)
+def pinned_code_version(monkeypatch):
+    """The real code version digests the package files, which may be edited while the suite runs."""
+    monkeypatch.setattr(sweep_module, "code_version", lambda: "0.0.0+pinned")
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("evaluate_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def numbers(json_path: Path) -> dict:
+    data = json.loads(json_path.read_text(encoding="utf-8"))
+    return {name: {k: v for k, v in r.items() if k not in TIMING_KEYS} for name, r in data["estimators"].items()}
+
+
+def test_a_run_directory_resumes_and_gives_the_plain_numbers(script, tmp_path, capsys):
+    assert script.main([*COMMON, "--estimators", "ekf", "--out-dir", str(tmp_path / "plain"), "--name", "r"]) == 0
+    plain_out = capsys.readouterr().out
+    assert "ekf" in plain_out and not (tmp_path / "plain" / "r" / "units").exists()  # the plain run writes no units
+    swept = [*COMMON, "--estimators", "ekf", "--out-dir", str(tmp_path / "swept"), "--name", "r"]
+    assert script.main([*swept, "--run-dir", str(tmp_path / "units-here")]) == 0
+    units = sorted((tmp_path / "units-here" / "units").glob("*.npz"))
+    assert len(units) == 2
+    stamps = [u.stat().st_mtime_ns for u in units]
+    assert numbers(tmp_path / "swept" / "r" / "results.json") == numbers(tmp_path / "plain" / "r" / "results.json")
+    assert script.main([*swept, "--run-dir", str(tmp_path / "units-here")]) == 0  # everything resumed
+    assert [u.stat().st_mtime_ns for u in units] == stamps
+    assert numbers(tmp_path / "swept" / "r" / "results.json") == numbers(tmp_path / "plain" / "r" / "results.json")
+
+
+def test_failed_units_are_listed_and_the_exit_status_is_1(script, tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(ESTIMATORS, "broken", ("baselines.ekf:NoSuchFilter", {}))
+    argv = [*COMMON, "--estimators", "ekf", "broken", "--out-dir", str(tmp_path), "--name", "r", "--chunk-episodes", "1",
+            "--retries", "0"]
+    assert script.main(argv) == 1
+    out, err = capsys.readouterr()
+    assert "ekf" in out  # the other estimator's table
+    failed = [line for line in err.splitlines() if line.startswith("FAILED ")]
+    assert len(failed) == 2 and all("__broken__" in line and "AttributeError" in line for line in failed)
+    data = json.loads((tmp_path / "r" / "results.json").read_text(encoding="utf-8"))
+    assert list(data["estimators"]) == ["ekf"] and len(data["failures"]) == 2
+    assert (tmp_path / "r" / "units").is_dir()  # default run directory: beside results.json
+
+
+def test_bad_sweep_options_are_named(script, tmp_path, capsys):
+    assert script.main([*COMMON, "--batch-size", "2", "--chunk-episodes", "3", "--out-dir", str(tmp_path)]) == 2
+    assert "chunk_episodes=3 is not a multiple of the batch size 2" in capsys.readouterr().err
+    assert script.main([*COMMON, "--env-kwargs", "[1]", "--out-dir", str(tmp_path)]) == 2
+    assert "--env-kwargs must be a JSON object" in capsys.readouterr().err
