@@ -317,9 +317,8 @@ class _SerialExecutor:
         unit = self.queue.popleft()
         if self.bar is not None:
             self.bar.set_postfix_str(unit.label)
-        if self.fail_fast:  # the original exception, as a plain loop would raise it
-            output = unit.execute(self.bar)
-            return unit, UnitOutput(output.arrays, output.meta, {**worker_provenance(), **output.provenance}), True
+        if self.fail_fast:  # the original exception, as a plain loop would raise it; nothing is stored
+            return unit, unit.execute(self.bar), True
         tally = _Tally(self.bar) if self.bar is not None else None
         result = attempt(unit, tally)
         if isinstance(result, _Failure) and tally is not None and tally.n:
@@ -451,10 +450,11 @@ def run_units(units: Sequence[Unit], config: SweepConfig | None = None, progress
     fail_fast = config is None
     config = config or SweepConfig()
     store = UnitStore(config.run_dir) if config.run_dir is not None else None
-    version = code_version()
+    # The plain loop (no config) records no versions: it stores nothing and its caller has them.
+    version = None if fail_fast else code_version()
     # A unit's name digests what it computes; its file also records (and must match) the versions.
     versions = {"code_version": version, "psdse_gym_version": psdse_gym.__version__, "unit_file_format": UNIT_FILE_FORMAT}
-    specs = {u.name: {**u.spec(), **versions} for u in units}
+    specs = {u.name: {**u.spec(), **versions} for u in units} if store is not None else {}
     outcome = SweepOutcome()
     todo = []
     for unit in units:
@@ -484,7 +484,7 @@ def run_units(units: Sequence[Unit], config: SweepConfig | None = None, progress
                         outcome.failures[unit.name] = result.error
                     continue
                 ran_with = result.provenance.get("code_version")
-                if ran_with != version:
+                if version is not None and ran_with != version:
                     # Other code on a node, or files edited since the sweep began. Recorded in the
                     # unit's provenance and in `code_versions`, not fatal: the code a worker runs
                     # is what it imported, which a digest of the files now cannot prove either way.
