@@ -71,7 +71,8 @@ class SwingSystem:
     y_red
         Reduced admittance per stage, ``(B, S, n, n)`` complex pu.
     v_recon
-        Bus-voltage reconstruction per stage, ``(B, S, n_bus, n)``.
+        Bus-voltage reconstruction per stage, ``(B, S, n_bus, n)``; ``(B, S, 0, n)`` in the
+        envs, which do without it (`without_voltages`).
     t_switch_s
         Start time of stages 1..S-1, ``(B, S-1)``; ``inf`` pads short schedules.
     phase
@@ -119,6 +120,16 @@ class SwingSystem:
         """`stage_at` for every time of ``times_s (T,)`` at once, shape ``(B, T)``."""
         t = np.asarray(times_s, dtype=float)
         return np.sum(self.t_switch_s[:, None, :] <= t[None, :, None] + EVENT_TIME_TOL_S, axis=2)
+
+    def without_voltages(self) -> SwingSystem:
+        """The same system with no bus-voltage reconstruction (``v_recon`` of shape ``(B, S, 0, n)``).
+
+        What the envs keep: their measurements come from `measurement_matrices`, so the
+        ``(n_bus, n)`` matrix per stage (14 MB a stage on ACTIVSg2000) would only be copied
+        by padding and stacking. `simulate_system` then cannot return bus voltages.
+        """
+        empty = np.zeros((*self.v_recon.shape[:2], 0, self.v_recon.shape[3]), dtype=self.v_recon.dtype)
+        return SwingSystem(**{name: (empty if name == "v_recon" else getattr(self, name)) for name in _FIELDS})
 
     def take(self, index: NDArray[np.int64] | slice) -> SwingSystem:
         """The sub-batch ``index``."""

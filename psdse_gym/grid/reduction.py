@@ -115,9 +115,15 @@ def reduce_network(case: Case, config: NetworkConfig) -> NetworkStage:
         lu = spla.splu(y_bb)
     except RuntimeError as exc:  # "Factor is exactly singular"
         raise SimulationError(f"case {case.name!r}: network matrix is singular in this stage ({exc})") from None
-    k_kept = -lu.solve(y_bg)
-    v_recon = np.zeros((n_bus, n), dtype=complex)
-    v_recon[keep] = k_kept
+    k_kept = lu.solve(y_bg)
+    del y_bg  # peak memory: two (n_bus, n) arrays at a time, not four (ACTIVSg2000: 14 MB each)
+    np.negative(k_kept, out=k_kept)
+    if len(keep) == n_bus:
+        v_recon = k_kept
+    else:
+        v_recon = np.zeros((n_bus, n), dtype=complex)
+        v_recon[keep] = k_kept
+        del k_kept
     # Y_red = Y_GG + Y_GB K, with Y_GG = diag(y_g) and Y_GB[i, bus_i] = -y_g,i.
     y_red = np.diag(y_g) - y_g[:, None] * v_recon[gen_bus]
     if not (np.all(np.isfinite(y_red)) and np.all(np.isfinite(v_recon))):

@@ -65,7 +65,11 @@ def _internal_angle_deg(vm_pu: float, va_deg: float, p_pu: float, q_pu: float, x
     return float(np.rad2deg(np.angle(v + 1j * xd_pu * np.conj((p_pu + 1j * q_pu) / v))))
 
 
-@pytest.mark.parametrize("name", ["wscc9", "ieee14", "ieee39"])
+#: Every built-in case, the large ones included (issue 8: 118, 300 and 2000 buses).
+ALL_CASES = ["wscc9", "ieee14", "ieee39", "ieee118", "case300", "activsg2000"]
+
+
+@pytest.mark.parametrize("name", ALL_CASES)
 def test_prefault_state_is_an_equilibrium(name):
     system, _ = prepare_scenario(load_case(name), Scenario())
     rate = swing_rhs(system.x0, system.y_red[:, 0], system.e_mag_pu, system.p_mech_pu, system.m, system.d_pu)
@@ -74,7 +78,7 @@ def test_prefault_state_is_an_equilibrium(name):
     np.testing.assert_array_equal(omega_of(system.x0), 0.0)
 
 
-@pytest.mark.parametrize("name", ["wscc9", "ieee14", "ieee39"])
+@pytest.mark.parametrize("name", ALL_CASES)
 def test_reduced_prefault_network_reproduces_the_power_flow(name):
     # With loads as admittances at the power-flow voltages and R_a = 0, the reduced network
     # must give back the power-flow bus voltages and P_m = P_e(0) = P_g.
@@ -150,3 +154,14 @@ def test_stage_at_is_right_continuous_at_event_times():
     t_clear = 1.0 + 2 / 60
     times = [0.0, 1.0 - 1e-8, 1.0, 1.01, t_clear - 1e-8, t_clear, 5.0]
     assert [int(system.stage_at(t)[0]) for t in times] == [0, 0, 1, 1, 1, 2, 2]
+
+
+def test_without_voltages_drops_only_the_reconstruction():
+    case = load_case("ieee39")
+    system, _ = prepare_scenario(case, Scenario.paper_ieee39())
+    bare = system.without_voltages()
+    assert bare.v_recon.shape == (1, system.n_stages, 0, case.n_machines)
+    for name in ("y_red", "t_switch_s", "phase", "e_mag_pu", "p_mech_pu", "m", "d_pu", "x0", "machine_bus"):
+        np.testing.assert_array_equal(getattr(bare, name), getattr(system, name), err_msg=name)
+    padded = stack_systems([bare, bare.take(np.array([0]))], n_stages=system.n_stages + 1)
+    assert padded.v_recon.shape == (2, system.n_stages + 1, 0, case.n_machines)

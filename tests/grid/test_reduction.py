@@ -145,6 +145,16 @@ STAGE_CASES = {
         Scenario.paper_ieee39(),
         [((), {}, {}), ((), {4: 0}, {}), (((4, 14),), {}, {})],
     ),
+    "ieee118-fault-and-trip": (
+        "ieee118",
+        Scenario([BusFault(61, 1.0), FaultClear(1.05), LineTrip(64, 61, 1.05)]),
+        [((), {}, {}), ((), {61: 0}, {}), (((64, 61),), {}, {})],
+    ),
+    "case300-impedance-fault-and-trip": (
+        "case300",
+        Scenario([BusFault(175, 1.0, 0.01j), FaultClear(1.05), LineTrip(142, 175, 1.05)]),
+        [((), {}, {}), ((), {175: 0.01j}, {}), (((142, 175),), {}, {})],
+    ),
     "ieee39-terminal-and-impedance": (
         "ieee39",
         Scenario([BusFault(30, 1.0), BusFault(16, 1.0, 0.005j), FaultClear(1.1, bus=30), FaultClear(1.2)]),
@@ -265,3 +275,30 @@ def test_floating_bus_is_a_simulation_error():
         in_service[_branch_row(case, a, b)] = False
     with pytest.raises(SimulationError, match="singular"):
         reduce_network(case, dataclasses.replace(config, branch_in_service=in_service))
+
+
+# ---------------------------------------------------------------- scaling (issue 8)
+def test_no_dense_bus_by_bus_matrix_on_the_2000_bus_grid():
+    """Power flow and Kron reduction of ACTIVSg2000 stay sparse in the buses.
+
+    tracemalloc sees every numpy array (not SuperLU's own C storage of the sparse factors):
+    the peak of each step must stay below one dense complex n_bus x n_bus matrix (61 MiB),
+    which a dense Y_bus, Jacobian, Y_BB or Y_BB^-1 would each reach. The reduction holds
+    (n_bus, n) arrays (13 MiB each), at most two at a time.
+    """
+    import tracemalloc
+
+    case = load_case("activsg2000")
+    dense_bus_by_bus_bytes = case.n_bus**2 * np.dtype(complex).itemsize
+    tracemalloc.start()
+    try:
+        pf = solve_power_flow(case)
+        pf_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        stage = reduce_network(case, _prefault_config(case, pf))
+        reduce_peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert stage.v_recon.shape == (case.n_bus, case.n_machines)
+    assert pf_peak < dense_bus_by_bus_bytes
+    assert reduce_peak < dense_bus_by_bus_bytes
