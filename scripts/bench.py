@@ -101,11 +101,15 @@ def bench_power_flow(args: BenchArgs) -> Table:
             raise SystemExit(f"no PYPOWER reference for case {name!r}; choose from {sorted(pypower_name)}")
         case = load_case(name)
         ppc = reference_case(name)
-        ours = solve_power_flow(case, tol=args.pf_tol)
+        # runpf's default holds no Q limits; activsg2000 enforces them by default (its case
+        # flag), so both solve the case as given here.
+        ours = solve_power_flow(case, tol=args.pf_tol, enforce_q_limits=False)
         _, success = pypower.runpf(ppc, options)
         if not success:
             raise SystemExit(f"PYPOWER did not converge on {name}")
-        ours_s = median_time_s(lambda case=case: solve_power_flow(case, tol=args.pf_tol), args.repeats)
+        ours_s = median_time_s(
+            lambda case=case: solve_power_flow(case, tol=args.pf_tol, enforce_q_limits=False), args.repeats
+        )
         ref_s = median_time_s(lambda ppc=ppc: pypower.runpf(ppc, options), args.repeats)
         table.rows.append(
             [name, case.n_bus, ours.iterations, 1e3 * ours_s, 1e3 * ref_s, ref_s / ours_s]

@@ -179,6 +179,10 @@ class Case:
         Nominal frequency; the synchronous speed is ``omega_s = 2 pi f_hz`` rad/s.
     source
         Where the numbers came from (provenance, recorded in results).
+    enforce_q_limits
+        Whether the power flow of this case holds generators at their Q limits (MATPOWER's
+        ``ENFORCE_Q_LIMS = 1``, see `psdse_gym.grid.solve_power_flow`). Off by default: a
+        case is solved as given, as PYPOWER's ``runpf`` does.
 
     Raises
     ------
@@ -194,6 +198,7 @@ class Case:
     machines: Machines
     f_hz: float = 60.0
     source: str = ""
+    enforce_q_limits: bool = False
     _index: dict[int, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

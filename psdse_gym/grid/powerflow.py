@@ -8,12 +8,19 @@ derivatives of S = diag(V) conj(Y V) (Zimmerman, MATPOWER technical note 2)::
     dS/dVa = j diag(V) conj(diag(I) - Y diag(V))
     dS/dVm = diag(V) conj(Y diag(V/|V|)) + conj(diag(I)) diag(V/|V|)
 
-Generator Q limits are not enforced (the benchmark cases are solved as given).
+Generator Q limits are enforced when asked (``enforce_q_limits``, default: the case's
+`Case.enforce_q_limits`) the way MATPOWER's ``ENFORCE_Q_LIMS = 1`` does: solve; every unit
+outside its Q range is held at the limit it broke (its P and Q become a negative load and its
+bus a PQ bus); solve again, until no unit is outside. One difference: the slack bus's units
+are never held (they balance the system; MATPOWER would move the slack elsewhere). Otherwise
+the case is solved as given.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import dataclasses
 
 import numpy as np
 import scipy.sparse as sp
@@ -143,12 +150,17 @@ def _jacobian(
     return sp.bmat([[j11, j12], [j21, j22]], format="csc")
 
 
+#: A unit counts as outside its Q range beyond this (MVAr; MATPOWER's ``opf.violation``).
+Q_LIMIT_TOL_MVAR = 5e-6
+
+
 def solve_power_flow(
     case: Case,
     tol: float = 1e-10,
     max_iter: int = 30,
     *,
     raise_on_failure: bool = True,
+    enforce_q_limits: bool | None = None,
 ) -> PowerFlowResult:
     """Solve the AC power flow of ``case`` by Newton-Raphson.
 
@@ -159,16 +171,84 @@ def solve_power_flow(
     tol
         Convergence tolerance on the infinity norm of the mismatch, pu.
     max_iter
-        Newton iterations allowed.
+        Newton iterations allowed (per solve of the Q-limit loop).
     raise_on_failure
         Raise `PowerFlowError` when not converged (default); else return with
         ``converged=False``.
+    enforce_q_limits
+        Hold units at their Q limits as MATPOWER's ``ENFORCE_Q_LIMS = 1`` (module doc);
+        ``None`` (default): as `Case.enforce_q_limits` says. ``iterations`` then counts the
+        Newton steps of every solve.
 
     Raises
     ------
     PowerFlowError
         No slack, islanded network, or no convergence (naming the worst bus and mismatch).
     """
+    enforce = case.enforce_q_limits if enforce_q_limits is None else bool(enforce_q_limits)
+    if not enforce:
+        return _solve(case, tol, max_iter, raise_on_failure)
+    return _solve_with_q_limits(case, tol, max_iter, raise_on_failure)
+
+
+def _solve_with_q_limits(case: Case, tol: float, max_iter: int, raise_on_failure: bool) -> PowerFlowResult:
+    """MATPOWER's Q-limit loop (``runpf`` with ``ENFORCE_Q_LIMS = 1``) around `_solve`."""
+    gens = case.generators
+    n_gen = len(gens)
+    pos = case.bus_index(gens.bus_id)
+    q_fixed_mvar = np.zeros(n_gen)
+    limited = np.zeros(n_gen, dtype=bool)
+    work = case
+    iterations = 0
+    for _ in range(n_gen + 1):
+        result = _solve(work, tol, max_iter, raise_on_failure)
+        iterations += result.iterations
+        if not result.converged:
+            break
+        on = work.generators.in_service
+        qg_mvar = result.qg_pu * case.base_mva
+        above = on & (qg_mvar > gens.qmax_mvar + Q_LIMIT_TOL_MVAR)
+        below = on & (qg_mvar < gens.qmin_mvar - Q_LIMIT_TOL_MVAR)
+        slack = bus_types(work)[0]
+        # The slack's units balance the system and are never held (MATPOWER would move the
+        # slack to another bus; we keep the case's reference).
+        above &= pos != slack
+        below &= pos != slack
+        hit = above | below
+        if not hit.any():
+            break
+        q_fixed_mvar[above] = gens.qmax_mvar[above]
+        q_fixed_mvar[below] = gens.qmin_mvar[below]
+        limited |= hit
+        work = _hold_at_q_limits(work, result, hit, q_fixed_mvar)
+    pg = np.where(limited, gens.pg_mw / case.base_mva, result.pg_pu)
+    qg = np.where(limited, q_fixed_mvar / case.base_mva, result.qg_pu)
+    return dataclasses.replace(result, pg_pu=pg, qg_pu=qg, iterations=iterations)
+
+
+def _hold_at_q_limits(
+    work: Case, result: PowerFlowResult, hit: NDArray[np.bool_], q_fixed_mvar: NDArray[np.float64]
+) -> Case:
+    """``work`` with the units ``hit`` taken out and put back as a negative load at their
+    limit, their buses made PQ, and every other unit's Q set to its last solved share (what
+    it injects at a bus that turns PQ), as MATPOWER's ``runpf`` does."""
+    gens, buses = work.generators, work.buses
+    pos = work.bus_index(gens.bus_id)
+    p_out = np.where(hit, gens.pg_mw, 0.0)
+    q_out = np.where(hit, q_fixed_mvar, 0.0)
+    pd = buses.pd_mw - np.bincount(pos, weights=p_out, minlength=work.n_bus)
+    qd = buses.qd_mvar - np.bincount(pos, weights=q_out, minlength=work.n_bus)
+    bus_type = buses.bus_type.copy()
+    bus_type[pos[hit]] = PQ
+    qg_mvar = np.where(gens.in_service, result.qg_pu * work.base_mva, gens.qg_mvar)
+    return work.replace(
+        buses=dataclasses.replace(buses, pd_mw=pd, qd_mvar=qd, bus_type=bus_type),
+        generators=dataclasses.replace(gens, in_service=gens.in_service & ~hit, qg_mvar=qg_mvar),
+    )
+
+
+def _solve(case: Case, tol: float, max_iter: int, raise_on_failure: bool) -> PowerFlowResult:
+    """One Newton-Raphson solve with the case's bus types (see `solve_power_flow`)."""
     check_connected(case)
     slack, pv, pq = bus_types(case)
     pvpq = np.concatenate([pv, pq])

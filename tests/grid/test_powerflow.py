@@ -26,6 +26,8 @@ PQ_GEN_ATOL_MW = 1e-6
 #: Published WSCC 9-bus slack output (Anderson & Fouad, Fig. 2.19): 71.6 MW, 27.0 MVAr.
 WSCC9_SLACK_MW, WSCC9_SLACK_MVAR = 71.6, 27.0
 WSCC9_SLACK_ATOL_MW = 0.1
+#: A unit held at a Q limit sits on it to rounding, MVAr.
+Q_LIMIT_ATOL_MVAR = 1e-6
 #: Power balance of a returned solution, pu (the solver's default tolerance is 1e-10).
 BALANCE_ATOL_PU = 1e-9
 
@@ -81,7 +83,7 @@ def test_large_builtin_cases_match_pypower_runpf(name):
     assert success == 1
     case = load_case(name)
 
-    ours = solve_power_flow(case, tol=PF_TOL_PU)
+    ours = solve_power_flow(case, tol=PF_TOL_PU, enforce_q_limits=False)  # runpf's default
 
     assert ours.converged
     np.testing.assert_allclose(ours.vm_pu, reference["bus"][:, 7], rtol=0, atol=VM_ATOL_PU)
@@ -90,6 +92,72 @@ def test_large_builtin_cases_match_pypower_runpf(name):
     np.testing.assert_allclose(ours.pg_pu[on] * case.base_mva, reference["gen"][on, 1], rtol=0, atol=PQ_GEN_ATOL_MW)
     np.testing.assert_allclose(ours.qg_pu[on] * case.base_mva, reference["gen"][on, 2], rtol=0, atol=PQ_GEN_ATOL_MW)
     np.testing.assert_array_equal(ours.pg_pu[~on], 0.0)
+
+
+def test_activsg2000_with_q_limits_equals_pypower_on_the_converted_buses():
+    """The Q-limited solution (the case's default) against PYPOWER.
+
+    PYPOWER's own Q-limit loop fails on current numpy (a float array used as an index in
+    runpf), so the reference is PYPOWER's plain runpf on the configuration our loop ends
+    in: every unit we hold at a limit gets that Q and its bus is made PQ. Equal voltages
+    then say that our solve of that configuration is right; that it is MATPOWER's fixed
+    point is checked directly: every unit within its range, units at voltage-controlled
+    buses holding their set-point.
+    """
+    from psdse_gym.cases.library import DATA_DIR
+    from psdse_gym.cases.matpower import read_matpower
+
+    case = load_case("activsg2000")
+    assert case.enforce_q_limits
+    ours = solve_power_flow(case, tol=PF_TOL_PU)
+    assert ours.converged
+    gens, on = case.generators, case.generators.in_service
+    qg_mvar = ours.qg_pu * case.base_mva
+    np.testing.assert_array_less(qg_mvar[on], gens.qmax_mvar[on] + Q_LIMIT_ATOL_MVAR)
+    np.testing.assert_array_less(gens.qmin_mvar[on] - Q_LIMIT_ATOL_MVAR, qg_mvar[on])
+    at_limit = on & (
+        np.isclose(qg_mvar, gens.qmax_mvar, rtol=0, atol=Q_LIMIT_ATOL_MVAR)
+        | np.isclose(qg_mvar, gens.qmin_mvar, rtol=0, atol=Q_LIMIT_ATOL_MVAR)
+    )
+    gen_pos = case.bus_index(gens.bus_id)
+    converted = np.unique(gen_pos[at_limit & (np.abs(ours.vm_pu[gen_pos] - gens.vg_pu) > VM_ATOL_PU)])
+    assert len(converted) > 100  # ACTIVSg2000 needs the limits at many units
+    holding = on & ~np.isin(gen_pos, converted)
+    np.testing.assert_allclose(ours.vm_pu[gen_pos[holding]], gens.vg_pu[holding], rtol=0, atol=VM_ATOL_PU)
+
+    tables = read_matpower(DATA_DIR / "case_ACTIVSg2000.m")
+    ppc = {"version": "2", "baseMVA": tables.base_mva, "bus": tables.bus.copy(), "gen": tables.gen.copy(), "branch": tables.branch.copy()}
+    ppc["bus"][converted, 1] = 1  # PQ
+    at_converted = np.isin(gen_pos, converted)
+    ppc["gen"][at_converted, 2] = qg_mvar[at_converted]
+    reference, success = runpf(ppc, ppoption(VERBOSE=0, OUT_ALL=0, PF_ALG=1, PF_TOL=PF_TOL_PU))
+    assert success == 1
+    np.testing.assert_allclose(ours.vm_pu, reference["bus"][:, 7], rtol=0, atol=VM_ATOL_PU)
+    np.testing.assert_allclose(ours.va_rad, np.deg2rad(reference["bus"][:, 8]), rtol=0, atol=VA_ATOL_RAD)
+    np.testing.assert_allclose(ours.pg_pu[on] * case.base_mva, reference["gen"][on, 1], rtol=0, atol=PQ_GEN_ATOL_MW)
+
+
+def test_q_limits_on_a_small_case_hold_the_violating_unit_at_its_limit():
+    """case14 with bus 3's unit limited to 20 MVAr: solved plainly it gives more; with the
+    limit it gives exactly 20, its bus voltage sags below the set-point, the rest holds."""
+    case = load_case("ieee14")
+    gens = case.generators
+    unit = int(np.flatnonzero(gens.bus_id == 3)[0])
+    plain = solve_power_flow(case)
+    assert plain.qg_pu[unit] * case.base_mva > 25.0
+    qmax = gens.qmax_mvar.copy()
+    qmax[unit] = 20.0
+    limited_case = case.replace(generators=dataclasses.replace(gens, qmax_mvar=qmax))
+    assert solve_power_flow(limited_case).qg_pu[unit] == plain.qg_pu[unit]  # off by default
+
+    limited = solve_power_flow(limited_case, enforce_q_limits=True)
+
+    np.testing.assert_allclose(limited.qg_pu[unit] * case.base_mva, 20.0, rtol=0, atol=PQ_GEN_ATOL_MW)
+    bus3 = case.bus_index(3)[0]
+    assert limited.vm_pu[bus3] < gens.vg_pu[unit] - 1e-3
+    others = np.arange(len(gens)) != unit
+    np.testing.assert_allclose(limited.vm_pu[case.bus_index(gens.bus_id[others])], gens.vg_pu[others], rtol=0, atol=VM_ATOL_PU)
+    np.testing.assert_allclose(np.abs(_bus_balance(limited_case, limited)), 0.0, atol=BALANCE_ATOL_PU)
 
 
 def _two_units_at_bus_2_and_at_the_slack(ppc):
