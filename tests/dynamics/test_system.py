@@ -35,6 +35,7 @@ from psdse_gym.dynamics import (
     stack_systems,
     swing_rhs,
 )
+from psdse_gym.dynamics.swing import swing_jacobian
 from psdse_gym.dynamics.state import delta_of, omega_of
 from psdse_gym.errors import ScenarioError
 from psdse_gym.grid import solve_power_flow
@@ -76,6 +77,20 @@ def test_prefault_state_is_an_equilibrium(name):
     np.testing.assert_allclose(delta_of(rate), 0.0, rtol=0, atol=EQUILIBRIUM_ATOL)
     np.testing.assert_allclose(omega_of(rate), 0.0, rtol=0, atol=EQUILIBRIUM_ATOL)
     np.testing.assert_array_equal(omega_of(system.x0), 0.0)
+
+
+#: Largest real part allowed in the linearized pre-fault swing dynamics, 1/s: the angle
+#: reference gives an exact 0 (and D = 0 cases a purely imaginary spectrum), so this is rounding.
+STABLE_EIGENVALUE_ATOL = 1e-6
+
+
+@pytest.mark.parametrize("name", ALL_CASES)
+def test_prefault_equilibrium_is_small_signal_stable(name):
+    """No growing mode at the operating point. ACTIVSg2000 solved without its Q limits fails
+    this (+2.4 1/s: a unit absorbing 403 MVAr at |E'| = 0.25 pu, past 90 deg from its bus)."""
+    system, _ = prepare_scenario(load_case(name), Scenario())
+    a = swing_jacobian(system.x0, system.y_red[:, 0], system.e_mag_pu, system.m, system.d_pu)[0]
+    assert np.linalg.eigvals(a).real.max() < STABLE_EIGENVALUE_ATOL
 
 
 @pytest.mark.parametrize("name", ALL_CASES)
