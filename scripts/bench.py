@@ -45,6 +45,8 @@ class BenchArgs:
     """Shrink the sizes of the long sections (sim) for a fast smoke run."""
     scaling_plot: Path = Path("runs/bench/scaling.png")
     """Where the scaling section writes its log-log plot."""
+    scaling_cases: tuple[str, ...] = ()
+    """Cases of the scaling section (default: all of `_SCALING_CASES`, or the small two with --quick)."""
 
 
 @dataclass
@@ -594,6 +596,9 @@ _SCALING_CASES = (
     ("activsg2000", "psdse_gym/ACTIVSg2000-v0"),
 )
 _SCALING_SEED = 3000
+#: Smallest machine count of the second growth fit: below it, per-call overhead (Python,
+#: small-array dispatch) hides the algorithm's growth.
+_SCALING_FIT_MIN_N = 50
 #: Reports fed to a filter before its steps are timed.
 _SCALING_WARM_REPORTS = 2
 #: The issue's target: the scalable EKF's step on the ~2000-bus system, ms.
@@ -609,22 +614,32 @@ _SCALING_SCALABLE_EKF = "EKF (averaged F, information)"
 
 
 def _time_and_peak(func: Callable[[], object], budget_s: float, repeats: int) -> tuple[float, float, int]:
-    """Median seconds of ``func()`` (repeats cut to fit ``budget_s``), its peak traced memory
-    (MiB above what was allocated before the call) and the number of timed calls."""
+    """Median seconds of ``func()``, its peak traced memory (MiB above what was allocated
+    before the call) and the number of calls the time is the median of.
+
+    The first call runs under tracemalloc (it gives the memory and the cost estimate); the
+    ``repeats`` timed calls after it are cut to fit ``budget_s``. A call longer than the
+    budget is timed once, that first call (tracing costs little next to its big arrays).
+    """
     import tracemalloc
 
-    start = time.perf_counter()
-    func()  # warm-up, and the cost estimate for the budget
-    first_s = time.perf_counter() - start
-    n = max(1, min(repeats, int(budget_s / max(first_s, 1e-9))))
-    seconds = median_time_s(func, n) if first_s < budget_s else first_s
     tracemalloc.start()
     base, _ = tracemalloc.get_traced_memory()
-    tracemalloc.reset_peak()
+    start = time.perf_counter()
     func()
+    first_s = time.perf_counter() - start
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return seconds, (peak - base) / 2**20, n if first_s < budget_s else 1
+    peak_mib = (peak - base) / 2**20
+    if first_s >= budget_s:
+        return first_s, peak_mib, 1
+    n = max(1, min(repeats, int(budget_s / max(first_s, 1e-9))))
+    samples = []
+    for _ in range(n):
+        start = time.perf_counter()
+        func()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples), peak_mib, n
 
 
 def _swing_system_of(model, stage: int):
@@ -683,7 +698,9 @@ def bench_scaling(args: BenchArgs) -> Table:
     One scalar env (a batch of one) per registered id, so the PMU placement is the env's;
     each quantity is one report: the simulator's RK4 sub-steps over a report, a filter's
     ``estimate`` (predict + update). Growth exponents are log-log least-squares slopes
-    against the number of machines n over the cases measured in this run.
+    against the number of machines n over the cases measured in this run: over all of them,
+    and over those with at least `_SCALING_FIT_MIN_N` machines (the "calls" column of a growth
+    row is the number of cases fitted).
     """
     import os
 
@@ -701,7 +718,8 @@ def bench_scaling(args: BenchArgs) -> Table:
     )
     series: dict[str, tuple[list[int], list[float], list[float]]] = {}
     largest = None
-    for case, env_id in _SCALING_CASES[: sizes.n_cases]:
+    cases = [c for c in _SCALING_CASES if c[0] in args.scaling_cases] if args.scaling_cases else _SCALING_CASES[: sizes.n_cases]
+    for case, env_id in cases:
         if env_id not in gym.registry:
             table.notes.append(f"skipped {case}: {env_id} is not registered (yet)")
             continue
@@ -740,10 +758,14 @@ def bench_scaling(args: BenchArgs) -> Table:
         largest = (case, n_bus, estimators[_SCALING_SCALABLE_EKF], observations[-1])
         env.close()
 
-    for name, (ns, ts, ms) in series.items():
-        table.rows.append(
-            ["growth", "", "", "", name, f"n^{_growth_exponent(ns, ts):.2f}", f"n^{_growth_exponent(ns, ms):.2f}", ""]
-        )
+    for label, min_n in (("growth", 0), (f"growth n>={_SCALING_FIT_MIN_N}", _SCALING_FIT_MIN_N)):
+        for name, (ns, ts, ms) in series.items():
+            keep = [i for i, n in enumerate(ns) if n >= min_n]
+            if len(keep) < 2:
+                continue
+            n_fit = [ns[i] for i in keep]
+            t_exp, m_exp = _growth_exponent(n_fit, [ts[i] for i in keep]), _growth_exponent(n_fit, [ms[i] for i in keep])
+            table.rows.append([label, "", "", "", name, f"n^{t_exp:.2f}", f"n^{m_exp:.2f}", len(keep)])
     if largest is not None:
         case, n_bus, est, obs = largest
         ekf_ms = next(r[5] for r in table.rows if r[0] == case and r[4] == _SCALING_SCALABLE_EKF)
@@ -832,6 +854,10 @@ def parse_args(argv: list[str] | None = None) -> BenchArgs:
     parser.add_argument("--quick", action="store_true", help="reduced sizes for the long sections (sim)")
     parser.add_argument("--scaling", action="store_true", help="run the scaling section (same as --only scaling)")
     parser.add_argument("--scaling-plot", type=Path, default=defaults.scaling_plot, help="scaling section's plot")
+    parser.add_argument(
+        "--scaling-cases", nargs="+", default=[], choices=[case for case, _ in _SCALING_CASES],
+        help="cases of the scaling section (default: all; --quick: the two smallest)",
+    )
     ns = parser.parse_args(argv)
     if ns.scaling and "scaling" not in ns.only:
         ns.only = [*ns.only, "scaling"]
@@ -839,7 +865,7 @@ def parse_args(argv: list[str] | None = None) -> BenchArgs:
         parser.error("--repeats must be at least 1")
     return BenchArgs(
         only=tuple(ns.only), repeats=ns.repeats, pf_cases=tuple(ns.pf_cases), pf_tol=ns.pf_tol, json=ns.json,
-        quick=ns.quick, scaling_plot=ns.scaling_plot,
+        quick=ns.quick, scaling_plot=ns.scaling_plot, scaling_cases=tuple(ns.scaling_cases),
     )
 
 

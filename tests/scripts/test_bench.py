@@ -26,13 +26,13 @@ def test_scaling_quick_runs_on_the_small_cases(bench, tmp_path):
     assert args.only == ("scaling",)
     table = bench.bench_scaling(args)
     quick_cases = [case for case, _ in bench._SCALING_CASES[: bench._SCALING_QUICK.n_cases]]
-    measured = [row for row in table.rows if row[0] != "growth"]
+    measured = [row for row in table.rows if not str(row[0]).startswith("growth")]
     components = ["simulator (RK4 over one report)", *bench._SCALING_ESTIMATORS]
     assert [(row[0], row[4]) for row in measured] == [(case, c) for case in quick_cases for c in components]
     assert all(row[5] > 0 and row[6] >= 0 and row[7] >= 1 for row in measured)
     growth = [row for row in table.rows if row[0] == "growth"]
     assert [row[4] for row in growth] == components
-    assert all(row[5].startswith("n^") and row[5] != "n^nan" for row in growth)  # fitted over two cases
+    assert all(row[5].startswith("n^") and row[5] != "n^nan" and row[7] == 2 for row in growth)  # two cases fitted
     notes = " ".join(table.notes)
     assert "OPENBLAS_NUM_THREADS=" in notes and "profile:" in notes and "met: not run" in notes
     assert plot.stat().st_size > 0
@@ -43,5 +43,5 @@ def test_scaling_skips_ids_that_are_not_registered(bench, tmp_path, monkeypatch)
     monkeypatch.setattr(bench, "_SCALING_CASES", (("wscc9", "psdse_gym/WSCC9-v0"), ("nowhere", "psdse_gym/Nowhere-v0")))
     args = bench.parse_args(["--scaling", "--quick", "--repeats", "1", "--scaling-plot", str(tmp_path / "s.png")])
     table = bench.bench_scaling(args)
-    assert {row[0] for row in table.rows} == {"wscc9", "growth"}
+    assert {row[0] for row in table.rows} == {"wscc9"}  # no growth fit from one case
     assert any("skipped nowhere: psdse_gym/Nowhere-v0 is not registered" in note for note in table.notes)
