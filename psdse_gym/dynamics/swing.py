@@ -139,24 +139,37 @@ def block_transition_jacobian(j: NDArray, c: NDArray, t_s: float) -> NDArray[np.
         p_{k+1} = q_k (J T) / (k + 1),    q_{k+1} = (p_k + q_k diag(c)) T / (k + 1)
 
     from ``p_0 = I``, ``q_0 = 0``: ``2 n^3`` flops a term (a dense product of 2n x 2n matrices
-    costs ``16 n^3``), plus one product for ``F_21``. The terms fall off like
+    costs ``16 n^3``), plus one product for ``F_21``; terms 1 to 3 need none (``q_1 = T I``
+    and ``q_2 = diag(c) T^2 / 2`` are diagonal) and are written out. The terms fall off like
     ``(omega T)^k / k!`` for the fastest swing mode omega (``omega T ~ 0.2 .. 0.6`` at 60
     reports/s: 12 to 16 terms).
     """
     j = np.asarray(j, dtype=np.float64)
+    c = np.asarray(c, dtype=np.float64)
     n = j.shape[-1]
-    batch = np.broadcast_shapes(j.shape[:-2], np.shape(c)[:-1])
-    p = np.broadcast_to(np.eye(n), (*batch, n, n))
-    q = np.zeros((*batch, n, n))
-    jt = j * t_s
-    ct = np.asarray(c, dtype=np.float64)[..., None, :] * t_s  # diag(c) T as a column scaling
-    u, v = p.copy(), q.copy()
-    for k in range(1, TRANSITION_SERIES_MAX_TERMS + 1):
-        p, q = (q @ jt) / k, (p * t_s + q * ct) / k
+    eye = np.eye(n)
+    c_col, c_row = c[..., :, None], c[..., None, :]
+    # Terms 0..3 in closed form (q_1, q_2 are diagonal, so p_2, p_3 need no product):
+    # p = I, 0, J T^2/2, diag(c) J T^3/6;   q = 0, T I, diag(c) T^2/2, (J + diag(c^2)) T^3/6.
+    t2, t3 = t_s**2, t_s**3
+    p = c_col * j * (t3 / 6.0)
+    q = (j + eye * c_row**2) * (t3 / 6.0)
+    u = eye + j * (t2 / 2.0) + p
+    v = eye * (t_s + c_row * (t2 / 2.0)) + q
+    jt, ct = j * t_s, c_row * t_s  # diag(c) T as a column scaling
+    # The sum's scale after term 3 (it moves by < 1 % after that); in-place updates below keep
+    # the loop at one n x n product and a few passes over n x n arrays a term.
+    tol = TRANSITION_SERIES_RTOL * max(np.abs(u).max(), np.abs(v).max())
+    for k in range(4, TRANSITION_SERIES_MAX_TERMS + 1):
+        p_next = q @ jt
+        p_next *= 1.0 / k
+        q *= ct  # q_{k} = (p_{k-1} T + q_{k-1} diag(c) T) / k
+        q += t_s * p
+        q *= 1.0 / k
+        p = p_next
         u += p
         v += q
-        if max(np.abs(p).max(), np.abs(q).max()) <= TRANSITION_SERIES_RTOL * max(np.abs(u).max(), np.abs(v).max()):
-            c_row = np.asarray(c, dtype=np.float64)[..., None, :]
+        if max(p.max(), -p.min(), q.max(), -q.min()) <= tol:
             bottom = np.concatenate([v @ j, u + v * c_row], axis=-1)  # [F_12 J, F_11 + F_12 diag(c)]
             return np.concatenate([np.concatenate([u, v], axis=-1), bottom], axis=-2)
     raise ValueError(
