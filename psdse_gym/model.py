@@ -196,7 +196,7 @@ class SystemModel:
         ``A_bar T`` is the first term of the Magnus expansion of the exact linearization; the
         neglected commutator term is ``O(T^3)`` (relative error ~5e-5 against `f_jacobian` on
         39-bus faults at 60 reports/s, ~3x below the midpoint ``A(x_mid)`` alone). Costs about
-        ``20 x 4 n^3`` flops where `f_jacobian` costs ``n_substeps x 80 n^3``.
+        ``12 x 2 n^3`` flops where `f_jacobian` costs ``n_substeps x 80 n^3``.
         """
         y, (e, pm, m, d), _ = self._per_episode(x, stage)
         x_start = x_mid = x
