@@ -18,7 +18,8 @@ Built-in names
     MATPOWER's ``case118`` and ``case300`` with the default machine rule (`default_machines`).
 ``"activsg2000"``
     Synthetic Texas 2000-bus grid (ACTIVSg2000, MATPOWER's ``case_ACTIVSg2000``; 544
-    generator rows of which 432 are in service) with the default machine rule. Entirely
+    generator rows of which 432 are in service) with the default machine rule; its power
+    flow holds units at their Q limits (`Case.enforce_q_limits`, see `_activsg2000`). Entirely
     synthetic, no real grid data. Licence CC BY 4.0; please cite A. B. Birchfield, T. Xu,
     K. M. Gegner, K. S. Shetye and T. J. Overbye, "Grid Structural Characteristics as
     Validation Criteria for Synthetic Networks", *IEEE Trans. Power Systems* 32(4),
