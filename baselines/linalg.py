@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
 #: Smallest eigenvalue `nearest_pd` leaves, relative to the largest |eigenvalue| of the matrix.
@@ -215,6 +216,18 @@ class FactoredGain:
         return (self.a @ solve_lower(self.chol_m, g_t)) * sigma_inv
 
 
+def _solve_lower_one_pass(chol: NDArray, b: NDArray) -> NDArray[np.float64]:
+    """`solve_lower`, but a batch of one goes to LAPACK's triangular solve (``dtrtrs``).
+
+    For one matrix there is no batch loop to avoid, and the triangular solve costs ``n^2 k``
+    flops where `solve_lower`'s LU costs ``2/3 n^3 + 2 n^2 k`` (2.3x less at the 2000-bus
+    filter's sizes). The two agree to round-off.
+    """
+    if chol.shape[0] == 1:
+        return scipy.linalg.solve_triangular(chol[0], b[0], lower=True, check_finite=False)[None]
+    return solve_lower(chol, b)
+
+
 def _whitened_posterior_factor(
     a_factor: NDArray, M: NDArray, g_t_y: NDArray
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -226,8 +239,11 @@ def _whitened_posterior_factor(
     (``A A^T = X M^-1 X^T``) and ``L`` (``L L^T = M``).
     """
     chol_m = np.linalg.cholesky(M)
-    a = mT(solve_lower(chol_m, mT(a_factor)))  # X L^-T
-    dx = (a @ solve_lower(chol_m, g_t_y[..., None]))[..., 0]  # X L^-T L^-1 G^T D^-1 y
+    n_state = a_factor.shape[-2]
+    # One solve for both right-hand sides: [L^-1 X^T, L^-1 G^T D^-1 y].
+    solved = _solve_lower_one_pass(chol_m, np.concatenate([mT(a_factor), g_t_y[..., None]], axis=-1))
+    a = mT(solved[..., :n_state])  # X L^-T
+    dx = (a @ solved[..., n_state:])[..., 0]  # X L^-T L^-1 G^T D^-1 y
     return dx, a, chol_m
 
 

@@ -54,6 +54,19 @@ def test_information_update_is_the_textbook_information_form(batched_r):
     assert np.linalg.eigvalsh(P_post).min() > 0
 
 
+def test_a_batch_of_one_takes_the_same_update():
+    # A batch of one goes through LAPACK's triangular solve, a batch through LU: same numbers.
+    rng = np.random.default_rng(2)
+    b, n_state, k, m = 3, 8, 4, 11
+    chol = np.linalg.cholesky(_spd(rng, b, n_state))
+    h_lead, y, r = rng.standard_normal((b, m, k)), rng.standard_normal((b, m)), rng.uniform(0.1, 0.5, m)
+    batched = information_update(chol, h_lead, y, r)
+    for row in range(b):
+        single = information_update(chol[row : row + 1], h_lead[row : row + 1], y[row : row + 1], r)
+        np.testing.assert_allclose(single[0], batched[0][row : row + 1], rtol=KERNEL_RTOL, atol=KERNEL_RTOL)
+        np.testing.assert_allclose(single[1], batched[1][row : row + 1], rtol=KERNEL_RTOL, atol=KERNEL_RTOL)
+
+
 def test_woodbury_sample_update_is_the_unscented_update():
     rng = np.random.default_rng(1)
     b, n_state, m = 3, 6, 9
