@@ -761,7 +761,7 @@ def bench_scaling(args: BenchArgs) -> Table:
     for label, min_n in (("growth", 0), (f"growth n>={_SCALING_FIT_MIN_N}", _SCALING_FIT_MIN_N)):
         for name, (ns, ts, ms) in series.items():
             keep = [i for i, n in enumerate(ns) if n >= min_n]
-            if len(keep) < 2:
+            if len(keep) < 2 or (min_n and len(keep) == len(ns)):  # too few, or the same fit again
                 continue
             n_fit = [ns[i] for i in keep]
             t_exp, m_exp = _growth_exponent(n_fit, [ts[i] for i in keep]), _growth_exponent(n_fit, [ms[i] for i in keep])
