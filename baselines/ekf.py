@@ -43,8 +43,9 @@ class EKF(KalmanEstimator):
     jacobian
         ``"exact"`` (RK4 Jacobian through every sub-step, `SystemModel.f_jacobian`) or
         ``"averaged"`` (`SystemModel.f_jacobian_averaged`: one block exponential of the
-        interval-averaged swing Jacobian; ~5e-5 relative from the exact one at 60 reports/s,
-        many times cheaper for large n).
+        interval-averaged swing Jacobian; at most ~5e-5 relative from the exact one on 39-bus
+        faults at 60 reports/s, 2e-4 at 30 reports/s (it errs by O(T^3)); 2x cheaper on the
+        39-bus system, 8x on ACTIVSg2000).
     process_noise_cov, measurement_noise_cov, initial_cov
         Overrides of Q, R and the initial covariance (see `KalmanEstimator`).
 
