@@ -3,7 +3,10 @@
 Every function takes arrays with a leading batch axis (episodes) and works on the trailing
 two. Covariances are factored, never inverted: solves go through Cholesky factors
 (`cho_solve`), and a covariance that is no longer positive definite is repaired by
-`nearest_pd` (eigenvalue clipping) instead of crashing the run.
+`nearest_pd` (eigenvalue clipping) instead of crashing the run. The measurement updates
+whose cost grows with the state dimension rather than the channel count are here too:
+`information_update` (EKF) and `woodbury_sample_update` (UKF), with the gain kept in factors
+(`FactoredGain`).
 """
 
 from __future__ import annotations
@@ -186,8 +189,9 @@ def square_root_gain(d_x: NDArray, d_z: NDArray, w: NDArray, r: NDArray) -> NDAr
 class FactoredGain:
     """A Kalman gain kept as the factors ``K = A L^-1 G^T D^-1`` of an information-form update.
 
-    Forming K costs ``2 N k m`` flops, as much as the rest of the update, and the update itself
-    only needs ``K y``; so the gain is assembled only if someone asks for it (`matrix`).
+    Forming K costs ``2 N k m`` flops, more than the rest of the update's m-dependent work, and
+    the update itself only needs ``K y``; so the gain is assembled only if someone asks for it
+    (`matrix`).
 
     Attributes
     ----------
@@ -292,8 +296,9 @@ def information_update(
         K y = A L^-1 G_k^T R^(-1/2) y                                 lower-right block)
 
     M is formed as ``I + C_kk^T (H_k^T R^-1 H_k) C_kk``: the only product with m in it is the
-    information matrix ``H_k^T R^-1 H_k`` (``2 m k^2`` flops); the rest is ``O(N^3)``. The factored matrix M has eigenvalues >= 1. Channels with zero rows
-    in H and zero residual add nothing (their column of K is zero), as in the standard update.
+    information matrix ``H_k^T R^-1 H_k`` (``m k^2`` flops, a symmetric rank-k update); the
+    rest is ``O(N^3)``. The factored matrix M has eigenvalues >= 1. Channels with zero rows in
+    H and zero residual add nothing (their column of K is zero), as in the standard update.
     """
     k = h_lead.shape[-1]
     sigma_inv = 1.0 / np.sqrt(r)
