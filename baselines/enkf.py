@@ -3,8 +3,8 @@
 Each episode carries an ensemble of N states; the ensembles of all episodes go through
 ``model.f`` and ``model.h`` as one ``(B, N, 2n)`` batch. The analysis is the perturbed-
 observation EnKF (Evensen 1994; Burgers, van Leeuwen & Evensen 1998): every member is
-updated with the sample Kalman gain and its own noisy copy of the report. All random
-numbers come from the filter's own seeded ``numpy.random.Generator``.
+updated with the sample Kalman gain and its own noisy copy of the report. Random numbers
+come from one seeded stream per episode (`baselines.streams`).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from baselines.base import EstimatorError, KalmanEstimator, ModelLike, Report
 from baselines.linalg import cholesky_pd, mT, square_root_gain, symmetrize
+from baselines.streams import EpisodeStreams
 
 #: Default ensemble size: sampling error of the gain ~ 1/sqrt(N) = 10 %, and N > 2n + 1 on
 #: every built-in system (2n = 20 on the 39-bus one), so the sample covariance has full rank.
@@ -21,14 +22,15 @@ DEFAULT_ENSEMBLE_SIZE = 100
 
 
 
-def gaussian_draws(rng: np.random.Generator, mean: NDArray, chol: NDArray, size: int) -> NDArray[np.float64]:
-    """``size`` draws of ``N(mean, L L^T)`` per episode, ``(B, size, d)``.
+def gaussian_draws(
+    streams: EpisodeStreams, rows: NDArray[np.bool_] | None, mean: NDArray, chol: NDArray, size: int
+) -> NDArray[np.float64]:
+    """``size`` draws of ``N(mean, L L^T)`` for each of the R rows in ``rows``, ``(R, size, d)``.
 
-    ``mean (B, d)``, ``chol (B, d, d)`` lower factors; ``mean + eps L^T`` with standard
-    normals ``eps (B, size, d)`` drawn in C order, so a batch of one draws the same numbers
-    as ``rng.standard_normal((size, d))``.
+    ``mean (R, d)``, ``chol (R, d, d)`` lower factors; ``mean + eps L^T`` with standard
+    normals ``eps (size, d)`` from each row's own stream (`EpisodeStreams`).
     """
-    eps = rng.standard_normal((chol.shape[0], size, chol.shape[-1]))
+    eps = streams.standard_normal(rows, (size, chol.shape[-1]))
     return mean[:, None, :] + eps @ mT(chol)
 
 
@@ -42,8 +44,9 @@ class EnKF(KalmanEstimator):
     ensemble_size
         Members per episode, N >= 2 (default `DEFAULT_ENSEMBLE_SIZE`).
     seed
-        Seed of the filter's ``np.random.default_rng``. The same seed and reports give the
-        same estimates; ``reset`` does not reseed (a second run continues the stream).
+        Seed of the filter's random streams (`baselines.streams.EpisodeStreams`): each row
+        draws from its own, re-keyed at each episode start from this seed and the episode's
+        prior mean. The same seed and episode give the same estimates, in any batch.
     process_noise_cov, measurement_noise_cov, initial_cov
         Overrides of Q, R and the initial covariance (see `KalmanEstimator`).
 
@@ -62,8 +65,8 @@ class EnKF(KalmanEstimator):
         The forecast members' measurements ``(B, N, m)``.
     z_pred
         Ensemble mean of ``sigmas_h``, ``(B, m)``.
-    rng
-        The generator every draw comes from.
+    streams
+        The per-row generators every draw comes from.
 
     Notes
     -----
@@ -78,11 +81,11 @@ class EnKF(KalmanEstimator):
     ensemble does not follow exactly). K is computed from the ensemble deviations without
     forming S (`baselines.linalg.square_root_gain`), so it needs no repair.
 
-    Random numbers, per call, in this order: at a (re)start ``(k, N, 2n)`` standard normals
-    for the k rows started; at every prediction ``(B, N, 2n)`` for the process noise; at
-    every update ``(B, N, m)`` for the observation perturbations, for all rows and channels
-    whatever arrived (the stream does not depend on the data). Rows restarting in
-    ``estimate`` draw their forecast noise too and discard it.
+    Random numbers, from each row's own stream, in this order: at an episode's (re)start
+    ``(N, 2n)`` standard normals for its initial ensemble; at every prediction ``(N, 2n)``
+    for the process noise; at every update ``(N, m)`` for the observation perturbations,
+    for all channels whatever arrived (the stream does not depend on the data). A row
+    restarting in ``estimate`` draws its forecast noise too and discards it.
 
     Angles: member angles stay unwrapped; innovations and the measurement mean wrap angle
     channels as in the `UKF` (mean relative to the first member). Missing channels: their
@@ -106,7 +109,7 @@ class EnKF(KalmanEstimator):
         if int(ensemble_size) != ensemble_size or ensemble_size < 2:
             raise EstimatorError(f"ensemble_size must be an integer >= 2, got {ensemble_size!r}")
         self.ensemble_size = int(ensemble_size)
-        self.rng = np.random.default_rng(seed)
+        self.streams = EpisodeStreams(seed, model.batch_size)
         b, n, m = model.batch_size, model.n_states, model.n_channels
         self.ensemble = np.zeros((b, self.ensemble_size, n))
         self.sigmas_h = np.zeros((b, self.ensemble_size, m))
@@ -126,7 +129,8 @@ class EnKF(KalmanEstimator):
 
     def _initialize(self, rows: NDArray[np.bool_]) -> None:
         super()._initialize(rows)
-        members = gaussian_draws(self.rng, self.x[rows], self._factor(self.P[rows]), self.ensemble_size)
+        self.streams.start(rows, self.model.prior_mean)
+        members = gaussian_draws(self.streams, rows, self.x[rows], self._factor(self.P[rows]), self.ensemble_size)
         self.ensemble[rows] = members
         x, P = self._moments(members)
         self.x[rows], self.P[rows] = x, P
@@ -134,7 +138,7 @@ class EnKF(KalmanEstimator):
 
     def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
         b, n = self.model.batch_size, self.model.n_states
-        noise = gaussian_draws(self.rng, np.zeros((b, n)), self._factor(self.Q), self.ensemble_size)
+        noise = gaussian_draws(self.streams, None, np.zeros((b, n)), self._factor(self.Q), self.ensemble_size)
         X = self.model.f(self.ensemble, stage) + noise
         X[restart] = self.ensemble[restart]  # new episodes start from their fresh draw
         self.ensemble = X
@@ -151,7 +155,7 @@ class EnKF(KalmanEstimator):
         d_x = model.residual_x(X, self.x_prior[:, None, :])
         K = square_root_gain(d_x, d_z, self._weights, r)  # Pxz S^-1, (B, 2n, m)
 
-        perturbation = np.sqrt(r) * self.rng.standard_normal(Z.shape)  # v_i ~ N(0, R)
+        perturbation = np.sqrt(r) * self.streams.standard_normal(None, Z.shape[1:])  # v_i ~ N(0, R)
         innovations = np.where(mask[:, None, :], model.residual_z(report.z[:, None, :], Z) + perturbation, 0.0)
         self.ensemble = X + innovations @ mT(K)
         self.x, self.P = self._moments(self.ensemble)

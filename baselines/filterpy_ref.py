@@ -22,13 +22,17 @@ its angle channels. A report with no delivered channel is ``update(None)``.
 from __future__ import annotations
 
 import copy
-from typing import Any, Callable, Iterator, Literal
-
-import numpy as np
+from collections.abc import Callable, Iterator
+from typing import Any, Literal
 from unittest import mock
 
+import numpy as np
 from filterpy.kalman import (
-    CubatureKalmanFilter, EnsembleKalmanFilter, ExtendedKalmanFilter, JulierSigmaPoints, MerweScaledSigmaPoints,
+    CubatureKalmanFilter,
+    EnsembleKalmanFilter,
+    ExtendedKalmanFilter,
+    JulierSigmaPoints,
+    MerweScaledSigmaPoints,
     UnscentedKalmanFilter,
 )
 from filterpy.kalman import ensemble_kalman_filter as _filterpy_enkf
@@ -37,6 +41,7 @@ from numpy.typing import NDArray
 
 from baselines.base import Estimator, EstimatorError, ModelLike, NoiseSettings, Report
 from baselines.enkf import DEFAULT_ENSEMBLE_SIZE
+from baselines.streams import EpisodeStreams
 from psdse_gym.model import SystemModel
 
 #: Per-episode arrays of a `SystemModel` (leading axis B); everything else is shared.
@@ -353,7 +358,7 @@ class FilterpyEnKF(_ReferenceFilter):
 
     Random numbers. filterpy draws with the global ``numpy.random.multivariate_normal``
     (SVD-based, global state). For each of its calls this reference draws the standard
-    normals the native `EnKF` draws, from its own ``default_rng(seed)`` in the native
+    normals the native `EnKF` draws, from its own per-episode streams (`EpisodeStreams`) in the native
     order and batch shape (``(k, N, 2n)`` at a start, ``(B, N, 2n)`` per prediction,
     ``(B, N, m)`` per update, all rows), and hands episode b its slice through a stand-in
     for ``multivariate_normal`` (`_replay`, patched into filterpy's module for the length
@@ -385,7 +390,7 @@ class FilterpyEnKF(_ReferenceFilter):
             initial_cov=initial_cov,
         )
         self.ensemble_size = int(ensemble_size)
-        self.rng = np.random.default_rng(seed)
+        self.streams = EpisodeStreams(seed, model.batch_size)
 
     def _draws(self, eps: NDArray) -> Any:
         return mock.patch.object(_filterpy_enkf, "multivariate_normal", _replay(eps))
@@ -393,7 +398,8 @@ class FilterpyEnKF(_ReferenceFilter):
     def _initialize(self, rows: NDArray[np.bool_]) -> None:
         rows_idx = np.flatnonzero(rows)
         n, m, size = self.model.n_states, self.model.n_channels, self.ensemble_size
-        eps = self.rng.standard_normal((rows_idx.size, size, n))
+        self.streams.start(rows, self.model.prior_mean)
+        eps = self.streams.standard_normal(rows, (size, n))
         p0 = self.noise.initial_cov
         for j, b in enumerate(rows_idx):
             with self._draws(eps[j]):
@@ -406,7 +412,7 @@ class FilterpyEnKF(_ReferenceFilter):
 
     def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
         q = self.noise.Q
-        eps = self.rng.standard_normal((self.model.batch_size, self.ensemble_size, self.model.n_states))
+        eps = self.streams.standard_normal(None, (self.ensemble_size, self.model.n_states))
         for b, kf, view, st in self._predicting(stage, restart):
             kf.Q = q[b]
             kf.fx = lambda x, dt, view=view, st=st: view.f(x[None], st)[0]
@@ -415,7 +421,7 @@ class FilterpyEnKF(_ReferenceFilter):
 
     def _update(self, report: Report) -> None:
         r = self.noise.r_var
-        eps = self.rng.standard_normal((self.model.batch_size, self.ensemble_size, self.model.n_channels))
+        eps = self.streams.standard_normal(None, (self.ensemble_size, self.model.n_channels))
         for b, kf, idx, view, stage in self._updating(report):
             kf.hx = _measure_near(view, stage, idx, report.z[b, idx])
             kf._mean_z = np.zeros(idx.size)  # filterpy sizes it for the full z

@@ -7,8 +7,8 @@ the effective sample size drops. On top of the bootstrap filter, and on by defau
 likelihood of the env's actual noise distribution, a progressive correction for reports
 much sharper than the cloud, and a moment-preserving kernel move after resampling (see
 `PF`). The particles of all episodes go through ``model.f`` and ``model.h`` as one
-``(B, N, 2n)`` batch; all random numbers come from the filter's own seeded
-``numpy.random.Generator``.
+``(B, N, 2n)`` batch; random numbers come from one seeded stream per episode
+(`baselines.streams`).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from baselines.base import Estimator, EstimatorError, ModelLike, NoiseSettings, Report
 from baselines.enkf import gaussian_draws
 from baselines.linalg import cholesky_pd, mT, symmetrize
+from baselines.streams import EpisodeStreams
 from psdse_gym.measurements.noise import unit_noise_log_pdf
 
 #: Default particle count. The transition prior ignores the report, so the number needed
@@ -149,7 +150,9 @@ class PF(Estimator):
         Most stages of the progressive correction per report (1: plain SIR, default
         `DEFAULT_MAX_CORRECTIONS`).
     seed
-        Seed of the filter's ``np.random.default_rng``; ``reset`` does not reseed.
+        Seed of the filter's random streams (`baselines.streams.EpisodeStreams`): each row
+        draws from its own, re-keyed at each episode start from this seed and the episode's
+        prior mean, so an episode's estimate does not depend on its batch.
     process_noise_cov, measurement_noise_cov, initial_cov
         Overrides of Q, R and the initial covariance (see `NoiseSettings`).
 
@@ -172,8 +175,8 @@ class PF(Estimator):
         Rows resampled at the end of the last report, ``(B,)`` bool.
     noise
         The `NoiseSettings` (``Q``, ``r_var``, ``initial_cov``).
-    rng
-        The generator every draw comes from.
+    streams
+        The per-row generators every draw comes from.
     diagnostics
         Besides `new_diagnostics`: ``resamples`` (row resamplings, also inside the
         progressive correction), ``corrections`` (extra correction stages, summed over rows),
@@ -202,11 +205,11 @@ class PF(Estimator):
     evaluated at the moved particles. The last allowed stage takes whatever exponent is left.
     A report the cloud can absorb in one stage costs exactly one plain update.
 
-    Random numbers, per call, in this order: at a (re)start ``(k, N, 2n)`` standard normals
-    for the k rows started; at every prediction ``(B, N, 2n)`` for the process noise (rows
-    restarting discard theirs); at each resampling of R rows (inside the correction, then
-    at the end), ``R`` uniforms for the systematic draw and ``(R, N, 2n)`` normals for the
-    move.
+    Random numbers, from each row's own stream, in this order: at an episode's (re)start
+    ``(N, 2n)`` standard normals for its initial cloud; at every prediction ``(N, 2n)`` for
+    the process noise (a row restarting discards its); at each resampling of the row (inside
+    the correction, then at the end), one uniform for the systematic draw and ``(N, 2n)``
+    normals for the move.
 
     Weights are kept as logarithms and normalized by their maximum (log-sum-exp), so a
     report far out in the likelihood's tail underflows no weight to zero. Innovations of
@@ -276,7 +279,7 @@ class PF(Estimator):
         self.roughening = float(roughening)
         self.bandwidth = kernel_bandwidth(self.n_particles, model.n_states) if bandwidth is None else float(bandwidth)
         self.max_corrections = int(max_corrections)
-        self.rng = np.random.default_rng(seed)
+        self.streams = EpisodeStreams(seed, model.batch_size)
         b, n, k = model.batch_size, model.n_states, self.n_particles
         self.particles = np.zeros((b, k, n))
         self.weights = np.full((b, k), 1.0 / k)
@@ -301,7 +304,8 @@ class PF(Estimator):
 
     def _initialize(self, rows: NDArray[np.bool_]) -> None:
         x0 = self.model.prior_mean[rows]
-        self.particles[rows] = gaussian_draws(self.rng, x0, self._factor(self.noise.initial_cov[rows]), self.n_particles)
+        self.streams.start(rows, self.model.prior_mean)
+        self.particles[rows] = gaussian_draws(self.streams, rows, x0, self._factor(self.noise.initial_cov[rows]), self.n_particles)
         self._log_w[rows] = 0.0
         self.weights[rows] = 1.0 / self.n_particles
         self.x[rows] = x0
@@ -309,7 +313,7 @@ class PF(Estimator):
 
     def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
         b, n = self.model.batch_size, self.model.n_states
-        noise = gaussian_draws(self.rng, np.zeros((b, n)), self._factor(self.noise.Q), self.n_particles)
+        noise = gaussian_draws(self.streams, None, np.zeros((b, n)), self._factor(self.noise.Q), self.n_particles)
         X = self.model.f(self.particles, stage) + noise
         X[restart] = self.particles[restart]  # new episodes start from their fresh draw
         self.particles = X
@@ -349,7 +353,7 @@ class PF(Estimator):
             Xm = X[more]
             best = Xm[np.arange(Xm.shape[0]), np.argmax(w, axis=1)]
             Xm = np.where(w[..., None] > 0.0, Xm, best[:, None, :])  # zero-weight (maybe non-finite) ones drop out
-            X[more], _ = self._resample_move(Xm, w)
+            X[more], _ = self._resample_move(more, Xm, w)
             log_w[more] = 0.0
             log_lik = np.where(more[:, None], self._log_lik(X, report), log_lik)
         self.log_likelihood = log_lik
@@ -367,7 +371,9 @@ class PF(Estimator):
         resample = self.ess < self.resample_share * self.n_particles
         self.resampled = resample
         if resample.any():
-            X[resample], jitter_var = self._resample_move(X[resample], w[resample], self.x[resample], self.P[resample])
+            X[resample], jitter_var = self._resample_move(
+                resample, X[resample], w[resample], self.x[resample], self.P[resample]
+            )
             self.P[resample] += jitter_var[:, :, None] * np.eye(self.model.n_states)  # roughening's spread (Notes)
             log_w[resample] = 0.0
             w[resample] = 1.0 / self.n_particles
@@ -383,26 +389,27 @@ class PF(Estimator):
         return x, symmetrize(mT(d_x * w[..., None]) @ d_x)
 
     def _resample_move(
-        self, X: NDArray, w: NDArray, mean: NDArray | None = None, cov: NDArray | None = None
+        self, rows: NDArray[np.bool_], X: NDArray, w: NDArray, mean: NDArray | None = None, cov: NDArray | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Resample ``R`` rows ``X (R, N, 2n)`` with weights ``w (R, N)`` and move them (see Notes).
+        """Resample the R rows in the mask ``rows (B,)``, particles ``X (R, N, 2n)`` with weights
+        ``w (R, N)``, and move them (see Notes).
 
         Returns the moved particles and the variance ``(R, 2n)`` the move added to the weighted
         cloud's (zero for the moment-preserving kernel and for no move).
         """
         self.diagnostics["resamples"] += X.shape[0]
-        idx = systematic_resample(w, self.rng.random(X.shape[0]))
+        idx = systematic_resample(w, self.streams.random(rows))
         kept = np.take_along_axis(X, idx[..., None], axis=1)
         if self.regularization == "kernel":
             if mean is None:
                 mean, cov = self._moments(X, w)
             h = self.bandwidth
             shrunk = mean[:, None, :] + np.sqrt(1.0 - h**2) * self.model.residual_x(kept, mean[:, None, :])
-            moved = shrunk + h * self.rng.standard_normal(kept.shape) @ mT(self._factor(cov))
+            moved = shrunk + h * self.streams.standard_normal(rows, kept.shape[1:]) @ mT(self._factor(cov))
             return moved, np.zeros(mean.shape)
         if self.regularization == "roughening":
             sigma = self.roughening * np.ptp(X, axis=1) * self.n_particles ** (-1.0 / self.model.n_states)
-            return kept + sigma[:, None, :] * self.rng.standard_normal(kept.shape), sigma**2
+            return kept + sigma[:, None, :] * self.streams.standard_normal(rows, kept.shape[1:]), sigma**2
         return kept, np.zeros((X.shape[0], X.shape[2]))
 
     def _count_ess(self, ess: NDArray) -> None:

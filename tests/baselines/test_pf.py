@@ -173,7 +173,7 @@ def test_kernel_move_keeps_the_weighted_mean_and_covariance():
     w = np.random.default_rng(0).gamma(1.0, size=(model.batch_size, 20_000))
     w /= w.sum(axis=1, keepdims=True)
     x, P = pf._moments(pf.particles, w)
-    moved, added = pf._resample_move(pf.particles, w, x, P)
+    moved, added = pf._resample_move(np.ones(model.batch_size, dtype=bool), pf.particles, w, x, P)
     np.testing.assert_array_equal(added, 0.0)
     mean = moved.mean(axis=1)
     cov = np.einsum("bki,bkj->bij", moved - mean[:, None], moved - mean[:, None]) / moved.shape[1]

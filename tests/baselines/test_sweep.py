@@ -88,7 +88,7 @@ def numbers(result) -> dict:
 
 @pytest.fixture(scope="module")
 def serial():
-    """The plain serial run: EKF (deterministic) and EnKF (one random stream per batch)."""
+    """The plain serial run: EKF (deterministic) and EnKF (seeded random streams)."""
     return evaluate(ENV, ["ekf", "enkf"], episodes=4, seed=7, batch_size=2, keep_trajectories=True, **SHORT)
 
 
@@ -103,12 +103,10 @@ def test_units_are_whole_batches_of_the_serial_run():
         SweepConfig(retries=-1)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="EnKF and PF draw one random stream per batch (seeded 0), so an episode's "
-                   "estimate depends on the other episodes of its batch; units are therefore whole batches")
 @pytest.mark.parametrize("name", ["enkf", "pf"])
 def test_an_episode_estimate_does_not_depend_on_its_batch(name):
-    """Known dependence, kept visible: when it is fixed this XPASSes (strict: fails), and
-    `seed_chunks` may then split batches."""
+    """The sampling filters draw from one stream per episode (`baselines.streams`), keyed by
+    the episode's prior: the same episode gives the same estimate alone or in a batch."""
     alone = evaluate(ENV, [name], episodes=2, seed=0, batch_size=1, keep_trajectories=True, **TINY)
     together = evaluate(ENV, [name], episodes=2, seed=0, batch_size=2, keep_trajectories=True, **TINY)
     np.testing.assert_array_equal(alone.trajectories[name]["estimates"], together.trajectories[name]["estimates"])
