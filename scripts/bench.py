@@ -782,7 +782,8 @@ def bench_scaling(args: BenchArgs) -> Table:
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     table.notes.append(
         "threads: " + ", ".join(f"{k}={v}" for k, v in threads.items())
-        + f"; load average {load} on {os.cpu_count()} CPUs (others' load slows the big cases most)"
+        + f"; load average {load} on {os.cpu_count()} CPUs (others' load slows the big cases most; on a "
+        "shared machine OPENBLAS_NUM_THREADS=1: threads that wait on busy cores made a 2000-bus EKF report 7x slower)"
     )
     table.notes.append("peak MiB: tracemalloc peak of one call above what was allocated before it")
     if args.quick:
