@@ -29,17 +29,27 @@ def internal_emf(delta_rad: NDArray, e_mag_pu: NDArray) -> NDArray[np.complex128
     return e_mag_pu * np.exp(1j * delta_rad)
 
 
+def _admittance_times(y_red: NDArray, e: NDArray) -> NDArray[np.complex128]:
+    """``Y_red E'`` over the last axis, ``(..., n)``.
+
+    When K states of an episode share its matrix (``y_red (B, 1, n, n)``, ``e (B, K, n)``:
+    sigma points, particles) this is one ``(K, n) x (n, n)`` product per episode instead of
+    K matrix-vector products, about 4x faster at n = 432; otherwise one product per state.
+    """
+    if e.ndim >= 3 and y_red.ndim == e.ndim + 1 and y_red.shape[-3] == 1:
+        return e @ np.swapaxes(y_red[..., 0, :, :], -1, -2)
+    return (y_red @ e[..., None])[..., 0]
+
+
 def machine_currents(delta_rad: NDArray, e_mag_pu: NDArray, y_red: NDArray) -> NDArray[np.complex128]:
     """Machine currents I = Y_red E' (out of the internal node), shape ``(..., n)``."""
-    e = internal_emf(delta_rad, e_mag_pu)
-    return (y_red @ e[..., None])[..., 0]
+    return _admittance_times(y_red, internal_emf(delta_rad, e_mag_pu))
 
 
 def electrical_power(delta_rad: NDArray, e_mag_pu: NDArray, y_red: NDArray) -> NDArray[np.float64]:
     """Air-gap power P_e = Re(E' conj(I)), pu, shape ``(..., n)``."""
     e = internal_emf(delta_rad, e_mag_pu)
-    i = (y_red @ e[..., None])[..., 0]
-    return (e * np.conj(i)).real
+    return (e * np.conj(_admittance_times(y_red, e))).real
 
 
 def swing_rhs(
