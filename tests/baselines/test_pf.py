@@ -167,10 +167,11 @@ def test_tempering_exponent_holds_the_ess_at_its_share():
 
 def test_kernel_move_keeps_the_weighted_mean_and_covariance():
     model, observations = _linear_case()
-    pf = PF(model, n_particles=20_000, seed=3, resample_share=1.0)
+    n_particles = 8000
+    pf = PF(model, n_particles=n_particles, seed=3, resample_share=1.0)
     pf.reset(observations[0])
     pf._predict(np.zeros(model.batch_size, dtype=np.int64), np.zeros(model.batch_size, dtype=bool))
-    w = np.random.default_rng(0).gamma(1.0, size=(model.batch_size, 20_000))
+    w = np.random.default_rng(0).gamma(1.0, size=(model.batch_size, n_particles))
     w /= w.sum(axis=1, keepdims=True)
     x, P = pf._moments(pf.particles, w)
     moved, added = pf._resample_move(np.ones(model.batch_size, dtype=bool), pf.particles, w, x, P)
@@ -178,9 +179,9 @@ def test_kernel_move_keeps_the_weighted_mean_and_covariance():
     mean = moved.mean(axis=1)
     cov = np.einsum("bki,bkj->bij", moved - mean[:, None], moved - mean[:, None]) / moved.shape[1]
     sd = np.sqrt(np.einsum("bii->bi", P))
-    assert np.max(np.abs(mean - x) / sd) < 5 / np.sqrt(20_000 / 2)  # 5 Monte Carlo sigmas (ESS ~ N / 2)
+    assert np.max(np.abs(mean - x) / sd) < 5 / np.sqrt(n_particles / 2)  # 5 Monte Carlo sigmas (ESS ~ N / 2)
     np.testing.assert_allclose(cov / (sd[:, :, None] * sd[:, None, :]), P / (sd[:, :, None] * sd[:, None, :]), atol=0.05)
-    assert len(np.unique(moved[0], axis=0)) == 20_000  # the copies were moved apart
+    assert len(np.unique(moved[0], axis=0)) == n_particles  # the copies were moved apart
     assert 0.0 < kernel_bandwidth(1000, 6) < 1.0 and kernel_bandwidth(10**6, 6) < kernel_bandwidth(1000, 6)
 
 
