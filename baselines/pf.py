@@ -64,6 +64,13 @@ def systematic_resample(weights: NDArray, u: NDArray) -> NDArray[np.int64]:
     return np.minimum(idx.reshape(b, n) - offset * n, n - 1)
 
 
+def dead_as_best(X: NDArray, w: NDArray, alive: NDArray[np.bool_]) -> tuple[NDArray, NDArray]:
+    """``X (R, N, 2n)`` with the particles not ``alive`` (zero weight, maybe non-finite) replaced
+    by the heaviest one, so that weighted sums see no NaN, and the heaviest ``(R, 2n)``."""
+    best = X[np.arange(X.shape[0]), np.argmax(w, axis=1)]
+    return np.where(alive[..., None], X, best[:, None, :]), best
+
+
 def kernel_bandwidth(n_particles: int, dim: int) -> float:
     """Silverman's optimal bandwidth of a Gaussian kernel, ``(4 / (N (d + 2)))^(1 / (d + 4))``.
 
@@ -81,11 +88,10 @@ def normalized_weights(log_w: NDArray) -> NDArray[np.float64]:
 
 
 def tempered(log_w: NDArray, log_lik: NDArray, lam: NDArray) -> NDArray[np.float64]:
-    """``log_w + lambda log_lik`` per row (``lam (R,)``); a dead particle (-inf) stays dead unless lambda is 0."""
+    """``log_w + lambda log_lik`` per row (``lam (R,)``); rows with lambda 0 are left as they are."""
     lam = lam[:, None]
-    return np.where(lam > 0.0, log_w + lam * np.where(np.isfinite(log_lik), log_lik, 0.0), log_w) + np.where(
-        (lam > 0.0) & ~np.isfinite(log_lik), -np.inf, 0.0
-    )
+    with np.errstate(invalid="ignore"):  # 0 * -inf in the rows the where leaves alone
+        return np.where(lam > 0.0, log_w + lam * log_lik, log_w)
 
 
 def effective_sample_size(log_w: NDArray) -> NDArray[np.float64]:
@@ -103,6 +109,8 @@ def tempering_exponent(log_w: NDArray, log_lik: NDArray, remaining: NDArray, sha
     """
     target = share * effective_sample_size(log_w)
     take_all = effective_sample_size(tempered(log_w, log_lik, remaining)) >= target
+    if np.all(take_all | (remaining <= 0.0)):  # the steady state: one stage, no bisection
+        return np.where(remaining > 0.0, remaining, 0.0)
     lo, hi = np.zeros_like(remaining), remaining.copy()
     for _ in range(TEMPERING_BISECTIONS):
         mid = 0.5 * (lo + hi)
@@ -200,8 +208,8 @@ class PF(Estimator):
     the start, from the env's prior, and after the network changes), and the plain update
     then leaves one particle. The update is therefore split into tempered stages
     ``p(z|x)^lambda_1 ... p(z|x)^lambda_S`` with ``sum lambda_s = 1``; each lambda is the
-    largest (found by bisection, per row) that keeps the ESS at ``resample_share * N`` or
-    above, and between stages the row is resampled, moved by the kernel, and its likelihood
+    largest (found by bisection, per row) that keeps the ESS at ``resample_share`` of its
+    value before the stage or above, and between stages the row is resampled, moved by the kernel, and its likelihood
     evaluated at the moved particles. The last allowed stage takes whatever exponent is left.
     A report the cloud can absorb in one stage costs exactly one plain update.
 
@@ -324,12 +332,8 @@ class PF(Estimator):
         model, mask = self.model, report.mask[:, None, :]
         sigma = np.sqrt(self.noise.r_var)
         u = model.residual_z(report.z[:, None, :], model.h(X, report.stage)) / sigma
-        if self.likelihood == "model":
-            per_channel = unit_noise_log_pdf(
-                u, getattr(model, "noise_distribution", "gaussian"), getattr(model, "student_t_dof", 3.0)
-            )
-        else:
-            per_channel = -0.5 * u**2
+        distribution = getattr(model, "noise_distribution", "gaussian") if self.likelihood == "model" else "gaussian"
+        per_channel = unit_noise_log_pdf(u, distribution, getattr(model, "student_t_dof", 3.0))
         log_lik = np.sum(np.where(mask, per_channel, 0.0), axis=-1)
         alive = np.isfinite(log_lik) & np.all(np.isfinite(X), axis=-1)
         return np.where(alive, log_lik, -np.inf)
@@ -350,20 +354,16 @@ class PF(Estimator):
                 break
             self.diagnostics["corrections"] += int(more.sum())
             w = normalized_weights(log_w[more])
-            Xm = X[more]
-            best = Xm[np.arange(Xm.shape[0]), np.argmax(w, axis=1)]
-            Xm = np.where(w[..., None] > 0.0, Xm, best[:, None, :])  # zero-weight (maybe non-finite) ones drop out
-            X[more], _ = self._resample_move(more, Xm, w)
+            X_live, _ = dead_as_best(X[more], w, np.isfinite(log_w[more]))
+            X[more], _ = self._resample_move(more, X_live, w)
             log_w[more] = 0.0
             log_lik = np.where(more[:, None], self._log_lik(X, report), log_lik)
         self.log_likelihood = log_lik
 
         w = normalized_weights(log_w)
         alive = np.isfinite(log_w)
-        best = X[np.arange(X.shape[0]), np.argmax(w, axis=1)]  # (B, 2n)
-        if not alive.all():  # dead particles (zero weight) become copies of the best: no NaN in the sums
-            X = np.where(alive[..., None], X, best[:, None, :])
-            self.diagnostics["dead_particles"] += int(np.sum(~alive & alive.any(axis=1, keepdims=True)))
+        X, best = dead_as_best(X, w, alive)
+        self.diagnostics["dead_particles"] += int(np.sum(~alive & alive.any(axis=1, keepdims=True)))
         self.x, self.P = self._moments(X, w, best)
         self.ess = 1.0 / np.sum(w**2, axis=1)
         self._count_ess(self.ess[has_channels])
