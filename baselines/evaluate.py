@@ -31,6 +31,7 @@ from baselines.sweep import (
     SweepConfig,
     SweepOutcome,
     UnitOutput,
+    batch_envs,
     canonical_kwargs,
     code_version,
     run_units,
@@ -464,13 +465,8 @@ class EvaluationUnit:
         ``truths``) over its episodes, and per batch its time, calls and diagnostics."""
         factory = self.factory or estimator_factory(self.estimator)
         runs = []
-        for start in range(self.seed_start, self.seed_start + self.episodes, self.batch_size):
-            size = min(self.batch_size, self.seed_start + self.episodes - start)
-            envs = gym.make_vec(self.env_id, num_envs=size, vectorization_mode="vector_entry_point", **self.env_kwargs)
-            try:
-                runs.append(run_episodes(envs, factory, start, progress))
-            finally:
-                envs.close()
+        for start, envs in batch_envs(self.env_id, self.seed_start, self.episodes, self.batch_size, self.env_kwargs):
+            runs.append(run_episodes(envs, factory, start, progress))
         keys = _TRAJECTORY_KEYS if self.keep_trajectories else _SCORE_KEYS
         arrays = {key: np.concatenate([r[key] for r in runs]) for key in keys}
         batches = [
@@ -534,7 +530,7 @@ def assemble_evaluation(
     for name in estimators:
         mine = sorted((u for u in units if u.estimator == name), key=lambda u: u.seed_start)
         failed = {u.name: outcome.failures[u.name] for u in mine if u.name in outcome.failures}
-        if failed or any(u.name not in outcome.outputs for u in mine):
+        if failed:
             failures.update(failed)
             continue
         runs = []

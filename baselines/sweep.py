@@ -34,6 +34,7 @@ for it; nothing in `psdse_gym` imports it.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -42,7 +43,7 @@ import socket
 import traceback
 import zipfile
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -105,12 +106,15 @@ def spec_digest(spec: Mapping[str, Any], length: int = 10) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:length]
 
 
+@functools.lru_cache(maxsize=None)
 def code_version() -> str:
     """``<psdse_gym version>+<digest>`` of every source, case-data and checkpoint file of the
     installed `psdse_gym` and `baselines` packages (`source_digest`).
 
     Unlike the git commit this sees uncommitted edits, and it is the same on every node of a
-    cluster that runs the same code, so a unit computed by other code is recognised.
+    cluster that runs the same code, so a unit computed by other code is recognised. Taken
+    once per process (the code a process runs is what it imported; hashing the 2.4 MB of
+    sources, cases and checkpoints per unit attempt was pure overhead).
     """
     import baselines
 
@@ -187,10 +191,10 @@ class SweepConfig:
 def seed_chunks(start: int, count: int, batch_size: int, chunk_episodes: int | None) -> list[tuple[int, int]]:
     """``(first seed, episodes)`` of each unit of ``count`` episodes from seed ``start``.
 
-    Units are whole batches of the serial run (batches of ``batch_size`` from ``start``):
-    estimators that draw random numbers (EnKF, PF) draw one stream per batch, so an episode's
-    estimate depends on the batch it runs in, and only batch-aligned chunks reproduce the
-    serial numbers.
+    Units are whole batches of the serial run (batches of ``batch_size`` from ``start``), so
+    that each unit runs exactly the batched computation of the plain run and its numbers are
+    the plain run's bit for bit. (The sampling filters draw one stream per episode, so their
+    estimates would survive other chunkings too; batched linear algebra in general need not.)
     """
     if count < 1:
         raise SweepError(f"episodes must be >= 1, got {count}")
@@ -201,9 +205,24 @@ def seed_chunks(start: int, count: int, batch_size: int, chunk_episodes: int | N
     if chunk % batch:
         raise SweepError(
             f"chunk_episodes={chunk} is not a multiple of the batch size {batch}: a unit must hold whole batches "
-            "(estimators that draw random numbers draw one stream per batch); pass a multiple, or a smaller batch size"
+            "(so that it repeats the plain run's batched computation exactly); pass a multiple, or a smaller batch size"
         )
     return [(start + offset, min(chunk, count - offset)) for offset in range(0, count, chunk)]
+
+
+def batch_envs(
+    env_id: str, seed_start: int, episodes: int, batch_size: int, env_kwargs: Mapping[str, Any]
+) -> Iterator[tuple[int, Any]]:
+    """The batches of a unit, as the plain run makes them: ``(first seed, native vector env
+    of that batch's episodes)``, each env closed once the caller moves on."""
+    import gymnasium as gym
+
+    for start, size in seed_chunks(seed_start, episodes, batch_size, None):
+        envs = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point", **env_kwargs)
+        try:
+            yield start, envs
+        finally:
+            envs.close()
 
 
 # ---------------------------------------------------------------------- unit files

@@ -41,6 +41,7 @@ from baselines.sweep import (
     SweepConfig,
     SweepError,
     UnitOutput,
+    batch_envs,
     canonical_kwargs,
     run_units,
     seed_chunks,
@@ -343,17 +344,11 @@ class DatasetUnit:
     def execute(self, progress: Any = None) -> UnitOutput:
         parts: list[dict[str, NDArray]] = []
         structure = None
-        stop = self.seed_start + self.episodes
-        for start in range(self.seed_start, stop, self.batch_size):
-            size = min(self.batch_size, stop - start)
-            envs = gym.make_vec(self.env_id, num_envs=size, vectorization_mode="vector_entry_point", **self.env_kwargs)
-            try:
-                parts.append(_record(envs, start))
-                structure = structure or model_structure(envs.unwrapped.model)
-            finally:
-                envs.close()
+        for start, envs in batch_envs(self.env_id, self.seed_start, self.episodes, self.batch_size, self.env_kwargs):
+            parts.append(_record(envs, start))
+            structure = structure or model_structure(envs.unwrapped.model)
             if progress is not None:
-                progress.update(size)
+                progress.update(envs.num_envs)
         arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         return UnitOutput(arrays=arrays, meta={"structure": structure})
 

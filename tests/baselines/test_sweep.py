@@ -168,7 +168,7 @@ def test_the_code_version_digests_code_data_and_checkpoints_only(tmp_path):
     assert source_digest(roots) == first
     (tmp_path / "pkg" / "case.m").write_text("mpc = 2;\n")
     assert source_digest(roots) != first
-    assert len(first) == 16 and int(first, 16) >= 0
+    assert len(first) == 16 and set(first) <= set("0123456789abcdef")
 
 
 def test_a_truncated_unit_file_reads_as_missing(tmp_path):
