@@ -302,7 +302,7 @@ def information_update(
     """
     k = h_lead.shape[-1]
     sigma_inv = 1.0 / np.sqrt(r)
-    sigma_col = sigma_inv[..., None] if sigma_inv.ndim == 2 else sigma_inv[:, None]
+    sigma_col = sigma_inv[..., None]  # (m, 1) or (B, m, 1)
     w = h_lead * sigma_col  # R^(-1/2) H_k, (B, m, k)
     c11 = chol_p[..., :k, :k]
     info_h = mT(w) @ w  # H_k^T R^-1 H_k: the one product with m in it
@@ -356,7 +356,7 @@ def woodbury_sample_update(
     """
     sqrt_w = np.sqrt(w)[:, None]
     sigma_inv = 1.0 / np.sqrt(r)
-    sigma_row = sigma_inv[:, None, :] if sigma_inv.ndim == 2 else sigma_inv
+    sigma_row = sigma_inv[..., None, :]  # (1, m) or (B, 1, m)
     g = mT(d_z * sqrt_w * sigma_row)  # (B, m, K)
     xs = mT(d_x * sqrt_w)  # (B, N, K)
     M = np.eye(g.shape[-1]) + mT(g) @ g

@@ -274,10 +274,7 @@ class EpisodeEngine:
             x, lost = self._simulate([draws[i] for i in pending], redrawable[pending])
             for j, i in enumerate(pending):
                 x_true[i] = x[j]
-            redraw = [
-                i for j, i in enumerate(pending)
-                if lost[j] and scenarios[i] is None and self.config.sampler.rejects_unstable
-            ]
+            redraw = [i for j, i in enumerate(pending) if lost[j] and redrawable[i]]
             for i in pending:
                 if i not in redraw and not np.all(np.isfinite(x_true[i])):
                     raise SimulationError(f"episode {draws[i].scenario.name!r} produced non-finite states")

@@ -12,7 +12,7 @@ from baselines.base import EstimatorError
 from psdse_gym.metrics import angle_and_speed_rmse, nees, state_errors
 
 #: Relative change of each episode's angle RMSE, speed RMSE and mean NEES (measured: < 4e-5).
-METRIC_RTOL = 1e-3
+METRIC_RTOL = 2e-4
 EPISODE_SEED, EPISODE_BATCH = 21, 3
 
 
