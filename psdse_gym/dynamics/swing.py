@@ -29,27 +29,28 @@ def internal_emf(delta_rad: NDArray, e_mag_pu: NDArray) -> NDArray[np.complex128
     return e_mag_pu * np.exp(1j * delta_rad)
 
 
-def _admittance_times(y_red: NDArray, e: NDArray) -> NDArray[np.complex128]:
-    """``Y_red E'`` over the last axis, ``(..., n)``.
+def apply_to_states(a: NDArray, e: NDArray) -> NDArray[np.complex128]:
+    """``A e`` over the last axis for ``a (..., r, n)`` and states ``e (..., n)``: ``(..., r)``.
 
-    When K states of an episode share its matrix (``y_red (B, 1, n, n)``, ``e (B, K, n)``:
-    sigma points, particles) this is one ``(K, n) x (n, n)`` product per episode instead of
-    K matrix-vector products, about 4x faster at n = 432; otherwise one product per state.
+    When K states of an episode share its matrix (``a (B, 1, r, n)``, ``e (B, K, n)``: sigma
+    points, particles) this is one ``(K, n) x (n, r)`` product per episode instead of K
+    matrix-vector products, about 4x faster at n = 432; otherwise one product per state.
+    Used for the reduced network (f) and the measurement matrices (h).
     """
-    if e.ndim >= 3 and y_red.ndim == e.ndim + 1 and y_red.shape[-3] == 1:
-        return e @ np.swapaxes(y_red[..., 0, :, :], -1, -2)
-    return (y_red @ e[..., None])[..., 0]
+    if e.ndim >= 3 and a.ndim == e.ndim + 1 and a.shape[-3] == 1:
+        return e @ np.swapaxes(a[..., 0, :, :], -1, -2)
+    return (a @ e[..., None])[..., 0]
 
 
 def machine_currents(delta_rad: NDArray, e_mag_pu: NDArray, y_red: NDArray) -> NDArray[np.complex128]:
     """Machine currents I = Y_red E' (out of the internal node), shape ``(..., n)``."""
-    return _admittance_times(y_red, internal_emf(delta_rad, e_mag_pu))
+    return apply_to_states(y_red, internal_emf(delta_rad, e_mag_pu))
 
 
 def electrical_power(delta_rad: NDArray, e_mag_pu: NDArray, y_red: NDArray) -> NDArray[np.float64]:
     """Air-gap power P_e = Re(E' conj(I)), pu, shape ``(..., n)``."""
     e = internal_emf(delta_rad, e_mag_pu)
-    return (e * np.conj(_admittance_times(y_red, e))).real
+    return (e * np.conj(apply_to_states(y_red, e))).real
 
 
 def swing_rhs(

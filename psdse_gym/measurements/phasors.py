@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from psdse_gym.dynamics.swing import internal_emf
+from psdse_gym.dynamics.swing import apply_to_states, internal_emf
 
 #: Phasors smaller than this (pu) have no defined angle (bolted-fault bus); derivatives 0.
 ZERO_PHASOR_PU = 1e-9
@@ -57,10 +57,6 @@ class MeasurementMatrices:
         return MeasurementMatrices(self.v_pmu[index], self.v_term[index], self.y_term[index], self.i_branch[index])
 
 
-def _apply(a: NDArray, e: NDArray) -> NDArray[np.complex128]:
-    return (a @ e[..., None])[..., 0]
-
-
 def measure(
     delta_rad: NDArray, e_mag_pu: NDArray, mats: MeasurementMatrices, kinds: tuple[str, ...]
 ) -> NDArray[np.float64]:
@@ -80,14 +76,14 @@ def measure(
     e = internal_emf(delta_rad, e_mag_pu)
     parts = []
     if "p_gen" in kinds or "q_gen" in kinds:
-        s_term = _apply(mats.v_term, e) * np.conj(_apply(mats.y_term, e))
+        s_term = apply_to_states(mats.v_term, e) * np.conj(apply_to_states(mats.y_term, e))
         if "p_gen" in kinds:
             parts.append(s_term.real)
         if "q_gen" in kinds:
             parts.append(s_term.imag)
     for mag, ang, a in (("vm", "va", mats.v_pmu), ("i_mag", "i_ang", mats.i_branch)):
         if mag in kinds or ang in kinds:
-            u = _apply(a, e)
+            u = apply_to_states(a, e)
             if mag in kinds:
                 parts.append(np.abs(u))
             if ang in kinds:
@@ -103,7 +99,7 @@ def measure_jacobian(
     je = 1j * e[..., None, :]  # d E'_j / d delta_j, as a row
     parts = []
     if "p_gen" in kinds or "q_gen" in kinds:
-        v_t, i_g = _apply(mats.v_term, e), _apply(mats.y_term, e)
+        v_t, i_g = apply_to_states(mats.v_term, e), apply_to_states(mats.y_term, e)
         ds = (mats.v_term * je) * np.conj(i_g)[..., None] + v_t[..., None] * np.conj(mats.y_term * je)
         if "p_gen" in kinds:
             parts.append(ds.real)
@@ -111,7 +107,7 @@ def measure_jacobian(
             parts.append(ds.imag)
     for mag, ang, a in (("vm", "va", mats.v_pmu), ("i_mag", "i_ang", mats.i_branch)):
         if mag in kinds or ang in kinds:
-            u = _apply(a, e)[..., None]
+            u = apply_to_states(a, e)[..., None]
             du = a * je
             size = np.abs(u)
             live = size > ZERO_PHASOR_PU
