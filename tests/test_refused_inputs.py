@@ -26,6 +26,7 @@ from psdse_gym.cases import load_case
 from psdse_gym.dynamics import BusFault, FaultClear, LineTrip, LoadStep, Scenario, check_operating_point, simulate
 from psdse_gym.errors import ActionError, CaseError, ConfigError, MeasurementError, ScenarioError, SimulationError
 from psdse_gym.measurements import NoiseStd, PMUConfig
+from script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 INF, NAN = float("inf"), float("nan")
@@ -665,11 +666,7 @@ def test_dataset_of_inconsistent_arrays_is_refused_when_made():
 
 # ---------------------------------------------------------------------- command lines
 def _script(name: str):
-    spec = importlib.util.spec_from_file_location(f"{name}_script_refused", ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script(name, f"{name}_script_refused")
 
 
 SMALL = ["--env", "psdse_gym/WSCC9-Paper-v1", "--episodes", "1", "--env-kwargs", '{"episode_length_s": 0.1}']

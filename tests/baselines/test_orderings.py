@@ -31,7 +31,7 @@ EPISODE_COUNTS = [
     pytest.param(EPISODES_DEFAULT, id=f"{EPISODES_DEFAULT}-episodes"),
     pytest.param(EPISODES_SLOW, id=f"{EPISODES_SLOW}-episodes", marks=pytest.mark.slow),
 ]
-#: The heavy-tail ordering needs the larger sample in the default suite too: on 4 episodes
+#: The heavy-tail ordering needs the larger sample: on 4 episodes
 #: the PF's speed RMSE is the UKF's equal (measured 0.0137 vs 0.0133 rad/s), not below it.
 HEAVY_TAIL_EPISODES = EPISODES_SLOW
 #: Seed of the ordering runs (seeds apart from the other tests').
@@ -56,6 +56,7 @@ def test_robust_ukf_beats_ukf_on_bad_data(episodes):
     assert lo <= robust.nees_mean <= hi < plain.nees_mean  # the plain UKF is overconfident there
 
 
+@pytest.mark.slow  # three filters, one of them a 1000-particle PF, on 8 episodes
 def test_pf_is_not_worse_than_ukf_on_heavy_tails():
     factories = {
         "ukf": UKF.from_env,

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import logging
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +11,9 @@ from psdse_gym.cases import load_case, sidecar_path, write_machine_sidecar
 from psdse_gym.cases.library import BUILTIN_CASES, default_machines
 from psdse_gym.cases.sidecar import MACHINE_DATA_CASES, builtin_twin
 from psdse_gym.errors import CaseError
+from script_helpers import load_script
 
 SIDECAR_LOGGER = "psdse_gym.cases.sidecar"
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "write_machines.py"
 #: Numbers go through the file as repr(float): exactly.
 EXACT = 0.0
 
@@ -89,10 +86,7 @@ def test_the_twin_candidates_are_the_builtins_with_machine_data_of_their_own():
 
 
 def test_the_script_writes_a_sidecar(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("write_machines_script", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = script
-    spec.loader.exec_module(script)
+    script = load_script("write_machines")
     out = tmp_path / "mine.machines.csv"
     assert script.main(["ieee39", str(out)]) == 0
     assert len(out.read_text(encoding="utf-8").splitlines()) == 1 + len(load_case("ieee39").generators)

@@ -13,11 +13,11 @@ import importlib.util
 import re
 import shutil
 import subprocess
-import sys
 import warnings
 from pathlib import Path
 
 import pytest
+from script_helpers import load_script
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
@@ -85,10 +85,7 @@ def test_the_examples_of_a_page_run(page, tmp_path, monkeypatch):
 def test_the_estimator_example_runs_from_the_command_line(tmp_path, capsys):
     (code,) = [code for _, code in python_blocks(DOCS / "estimators.md") if code.startswith("# my_estimator.py")]
     (tmp_path / "my_estimator.py").write_text(code + "\n", encoding="utf-8")
-    spec = importlib.util.spec_from_file_location("evaluate_script_for_docs", ROOT / "scripts" / "evaluate.py")
-    script = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = script
-    spec.loader.exec_module(script)
+    script = load_script("evaluate", "evaluate_script_for_docs")
     argv = ["--env", "psdse_gym/WSCC9-v1", "--estimators", "ekf", f"{tmp_path / 'my_estimator.py'}:Predictor",
             "--episodes", "2", "--env-kwargs", '{"episode_length_s": 0.5}', "--out-dir", str(tmp_path), "--name", "r"]
     assert script.main(argv) == 0

@@ -17,6 +17,7 @@ from psdse_harness.estimators import (
     resolve_estimators,
 )
 from psdse_harness.evaluate import evaluate
+from user_estimators import HOLD_PRIOR_SOURCE
 
 ENV = "psdse_gym/WSCC9-Paper-v1"
 SHORT = {"episode_length_s": 0.5}
@@ -24,34 +25,15 @@ SHORT = {"episode_length_s": 0.5}
 SAME_RTOL = 0.0
 
 USER_MODULE = "user_estimators_for_tests"
-USER_CODE = textwrap.dedent(
-    '''
-    """A user's estimators, outside the repository."""
-
-
-    class HoldPrior:
-        """The prior mean at every report (no covariance)."""
-
-        def __init__(self, model):
-            self.model = model
-
-        @classmethod
-        def from_env(cls, env):
-            return cls(env.unwrapped.model)
-
-        def reset(self, obs, info):
-            return self.model.prior_mean.copy()
-
-        def estimate(self, obs):
-            return self.model.prior_mean.copy()
-
+USER_CODE = HOLD_PRIOR_SOURCE + textwrap.dedent(
+    """
 
     def make_hold(env):
         return HoldPrior.from_env(env)
 
 
     NOT_AN_ESTIMATOR = 3
-    '''
+    """
 )
 
 

@@ -252,6 +252,8 @@ def test_the_packages_do_not_import_ray():
 
 
 # ---------------------------------------------------------------------- on a local Ray cluster
+# In the slow set: a local cluster takes seconds to start and its workers to import the package.
+@pytest.mark.slow
 def test_ray_equals_serial_and_resumes(ray_cluster, serial, tmp_path, caplog):
     log, run_dir = tmp_path / "calls.log", tmp_path / "run"
     estimators = {"ekf": counting("ekf", log), "enkf": counting("enkf", log)}
@@ -274,6 +276,7 @@ def test_ray_equals_serial_and_resumes(ray_cluster, serial, tmp_path, caplog):
     assert numbers(resumed) == numbers(serial)
 
 
+@pytest.mark.slow
 def test_ray_retries_and_reports_a_failing_unit(ray_cluster, tmp_path):
     estimators = {
         "flaky": counting("ekf", tmp_path / "flaky.log", fail_first=1),
@@ -286,6 +289,7 @@ def test_ray_retries_and_reports_a_failing_unit(ray_cluster, tmp_path):
     assert "__broken__seeds0-0__" in name and error == "RuntimeError: injected failure 2 of ekf"
 
 
+@pytest.mark.slow
 def test_dataset_generation_on_ray_equals_serial(ray_cluster, tmp_path):
     seeds, kwargs = range(1_000_000, 1_000_004), {"episode_length_s": 1.25}
     plain = generate_dataset(ENV, seeds, kwargs)

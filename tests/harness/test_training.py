@@ -8,7 +8,6 @@ from the seed and the epoch, and Adam's state travels in the checkpoint).
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
 import sys
 from pathlib import Path
@@ -24,12 +23,12 @@ from psdse_harness.training import (  # noqa: E402
     LR_FINAL_FRACTION, TrainConfig, Trainer, covariance_loss, learning_rate, sequence_loss,
 )
 from learned_helpers import TINY_ENV, TINY_HIDDEN, TINY_LENGTH_S, TINY_TRAIN, TINY_VALIDATION, tiny_config  # noqa: E402
+from script_helpers import load_script  # noqa: E402
 
 KINDS = ["gru", "kalmannet"]
 #: Epochs of the "loss goes down" check.
 LEARNING_EPOCHS = 3
 ROUND_OFF = 1e-12
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "train.py"
 
 
 def _train_loss(trainer: Trainer) -> float:
@@ -46,7 +45,9 @@ def test_a_few_training_steps_lower_the_loss(kind, tiny_data):
     assert _train_loss(trainer) < before
 
 
-@pytest.mark.parametrize("kind", KINDS)
+#: KalmanNet's resume in the slow set: the resume code is the same for both kinds, and four
+#: KalmanNet epochs (backpropagation through its RK4 sub-steps) cost seconds.
+@pytest.mark.parametrize("kind", ["gru", pytest.param("kalmannet", marks=pytest.mark.slow)])
 def test_resuming_from_a_checkpoint_continues_the_same_run(kind, tiny_data, tmp_path):
     straight = Trainer(tiny_config(kind), *tiny_data)
     straight.train_epoch(1)
@@ -134,14 +135,10 @@ def test_bad_configs_are_refused():
 # ---------------------------------------------------------------------- the script
 @pytest.fixture(scope="module")
 def train_script():
-    spec = importlib.util.spec_from_file_location("train_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
     try:
-        spec.loader.exec_module(module)
-        yield module
+        yield load_script("train")
     finally:
-        del sys.modules[spec.name]
+        del sys.modules["train_script"]
 
 
 def _argv(tmp_path: Path, name: str, epochs: int, *extra: str) -> list[str]:

@@ -2,28 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
+from script_helpers import load_script, scripts_on_path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "bench.py"
 
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(SCRIPT.parent))  # as `python scripts/bench.py` runs: its folder first
-    try:
-        spec = importlib.util.spec_from_file_location("bench_script_decentralized", SCRIPT)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # dataclasses look their module up there
-        spec.loader.exec_module(module)
+    with scripts_on_path():
+        module = load_script("bench", "bench_script_decentralized")
         from benchmarks import decentralized
 
         yield module, decentralized
-    finally:
-        sys.path.remove(str(SCRIPT.parent))
 
 
 def test_decentralized_section_quick(bench):

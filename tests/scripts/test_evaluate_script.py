@@ -3,7 +3,6 @@ resume, failures listed with exit status 1) giving the plain run's numbers."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -12,8 +11,9 @@ import pytest
 
 from psdse_harness import provenance as provenance_module
 from psdse_harness.estimators import ESTIMATORS
+from user_estimators import HOLD_PRIOR_SOURCE
+from script_helpers import load_script
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "evaluate.py"
 COMMON = ["--env", "psdse_gym/WSCC9-Paper-v1", "--episodes", "2", "--batch-size", "1", "--seed", "4",
           "--env-kwargs", '{"episode_length_s": 0.5}']
 TIMING_KEYS = ("us_per_episode_step", "us_per_batched_call")
@@ -27,11 +27,7 @@ def pinned_code_version(monkeypatch):
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("evaluate_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("evaluate")
 
 
 def numbers(json_path: Path) -> dict:
@@ -124,28 +120,11 @@ def test_a_plain_run_keeps_the_finished_estimators_when_one_fails(script, tmp_pa
     assert not (tmp_path / "r" / "units").exists()  # a plain run writes no unit files
 
 
-HOLD_PRIOR = '''
-class HoldPrior:
-    """The prior mean at every report."""
-
-    def __init__(self, model):
-        self.model = model
-
-    @classmethod
-    def from_env(cls, env):
-        return cls(env.unwrapped.model)
-
-    def reset(self, obs, info):
-        return self.model.prior_mean.copy()
-
-    def estimate(self, obs):
-        return self.model.prior_mean.copy()
-'''
 
 
 def test_an_estimator_of_ones_own_from_a_file_is_scored_beside_a_built_in(script, tmp_path, capsys):
     user_file = tmp_path / "my_estimators.py"
-    user_file.write_text(HOLD_PRIOR, encoding="utf-8")
+    user_file.write_text(HOLD_PRIOR_SOURCE, encoding="utf-8")
     argv = [*COMMON, "--estimators", "ekf", f"hold={user_file}:HoldPrior", "--out-dir", str(tmp_path), "--name", "r"]
     assert script.main(argv) == 0
     assert "hold" in capsys.readouterr().out

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +12,8 @@ import pytest
 from psdse_harness import provenance as provenance_module
 from psdse_harness.estimators import ESTIMATORS
 from psdse_gym.envs.tasks import TASKS
+from script_helpers import load_script
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "leaderboard.py"
 #: Episode length of the full board (s, as the CLI takes it): a whole number of reports at
 #: every task's rate (6 at LowRate's 30/s, 12 at 60/s); the board's shape does not need more.
 BOARD_EPISODE_S = "0.2"
@@ -23,11 +21,7 @@ BOARD_EPISODE_S = "0.2"
 
 @pytest.fixture(scope="module")
 def leaderboard():
-    spec = importlib.util.spec_from_file_location("leaderboard_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("leaderboard")
 
 
 def test_every_estimator_and_task_is_on_the_board(leaderboard, tmp_path):

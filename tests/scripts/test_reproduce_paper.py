@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from psdse_gym.dynamics.state import angle_slice, speed_slice
 from psdse_gym.envs.engine import EpisodeEngine
+from script_helpers import load_script
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "reproduce_paper.py"
 ENV = "psdse_gym/WSCC9-Paper-v1"
 #: A short paper episode: the fault at 1 s and its clearing are inside it.
 TINY = {"episode_length_s": 1.5}
@@ -25,11 +22,7 @@ PLOT_RTOL = 1e-12
 
 @pytest.fixture(scope="module")
 def paper():
-    spec = importlib.util.spec_from_file_location("reproduce_paper_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script("reproduce_paper")
 
 
 @pytest.fixture(scope="module")

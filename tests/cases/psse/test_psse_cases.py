@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +32,10 @@ from psdse_gym.cases.psse import parse_dyr, parse_raw, read_dyr
 from psdse_gym.errors import CaseError
 from psdse_gym.grid import solve_power_flow
 from psdse_gym.grid.ybus import build_ybus
+from script_helpers import load_script
 
 REFERENCE_DIR = Path(__file__).parent / "reference"
 DYNAMICS_REFERENCE_DIR = Path(__file__).resolve().parents[2] / "dynamics" / "detailed" / "reference"
-SCRIPT = Path(__file__).resolve().parents[3] / "scripts" / "make_andes_reference.py"
 
 #: Power-flow agreement with ANDES on the same files: |V| (pu) and angle (rad).
 ANDES_VM_ATOL_PU = 1e-6
@@ -343,11 +342,7 @@ def test_stored_andes_power_flows_are_what_andes_gives(name):
     pytest.importorskip("andes")
     if name in ("npcc", "andes_kundur", "andes_ieee39"):
         PF_CASES[name]()  # skips when ANDES ships no such file
-    spec = importlib.util.spec_from_file_location("make_andes_reference", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    fresh = module.power_flow(name)
+    fresh = load_script("make_andes_reference").power_flow(name)
     stored = np.load(REFERENCE_DIR / f"{name}_pf.npz")
     np.testing.assert_array_equal(fresh["bus_id"], stored["bus_id"])
     np.testing.assert_allclose(fresh["vm_pu"], stored["vm_pu"], rtol=0, atol=1e-10)
