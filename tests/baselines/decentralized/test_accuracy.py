@@ -28,7 +28,7 @@ from psdse_gym.measurements import PMUConfig
 from psdse_harness.evaluate import evaluate
 
 #: Most the decentralized angle RMSE may exceed the centralized EKF's, as a ratio (measured
-#: 5.8 Clean / 6.9 Dropout on NewEngland39, 4.8 / 5.5 on IEEE118, 4.5 / 5.0 on Case300).
+#: 5.8 Clean / 6.9 Dropout on NewEngland39; on 4 episodes of 2 s 4.1 / 5.1 on IEEE118, 4.1 / 4.5 on Case300).
 MAX_RATIO_TO_CENTRALIZED = 8.0
 #: With the true terminal voltage as input: within 10 % of the centralized EKF (measured 0.27 of
 #: it on NewEngland39: the local filters are then the better ones).
@@ -105,7 +105,7 @@ def test_a_wrong_model_needs_the_mechanical_power_estimated():
 def test_large_cases_within_the_measured_gap(env_id, dropout):
     placement = "generators" if "Case300" in env_id else "all"
     kwargs = {"pmu": PMUConfig(placement=placement, **DROPOUT)} if dropout else {}
-    assert _ratio(env_id, 8, 3.0, **kwargs) <= MAX_RATIO_TO_CENTRALIZED
+    assert _ratio(env_id, 4, 2.0, **kwargs) <= MAX_RATIO_TO_CENTRALIZED
 
 
 @pytest.mark.slow

@@ -20,8 +20,12 @@ from psdse_gym.dynamics.detailed.simulate import DetailedTrajectory, simulate_de
 from psdse_gym.dynamics.detailed.system import DetailedSystem, build_detailed_system
 from psdse_gym.errors import CaseError
 
-#: Flat start: every state stays at its initial value to this over 10 s.
+#: Flat start: every state stays at its initial value to this (over 10 s at the default step).
 FLAT_START_ATOL = 1e-8
+#: Length of the flat start at the smallest sub-step: long against the fastest modes (ms), whose
+#: instability at that step would show within a fraction of a second; the 10-s run at the
+#: default step holds the slow drift.
+SMALLEST_STEP_FLAT_S = 2.0
 #: GENCLS in the detailed framework vs the classical simulator (same RK4 grid; round-off apart).
 CLASSICAL_ATOL = 1e-10
 
@@ -110,7 +114,7 @@ def test_flat_start_holds_every_state_for_ten_seconds():
 @pytest.mark.parametrize("loads", [None, FLAT_LOADS], ids=["constant-z", "zip"])
 def test_flat_start_at_the_smallest_env_substep(loads):
     system = _flat_system(loads)
-    x = run_rk4(system, 1.0 / 1920.0, 19200, 1920)
+    x = run_rk4(system, 1.0 / 1920.0, int(SMALLEST_STEP_FLAT_S * 1920), 1920)
     np.testing.assert_allclose(x, np.broadcast_to(x[:, :1], x.shape), atol=FLAT_START_ATOL)
 
 
