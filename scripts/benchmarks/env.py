@@ -147,6 +147,13 @@ def bench_env(args: BenchArgs) -> Table:
         "overhead: whole scalar episode (sampling, power flow, Kron reductions, measurements, noise, steps) "
         "vs RK4Integrator stepping the same scenario's sub-steps alone"
     )
+    full_ratio = v_full_rate / s_full_rate
+    if full_ratio < _ENV_TARGET_VS_SYNC:
+        table.notes.append(
+            f"incl. reset misses {_ENV_TARGET_VS_SYNC:g}x: the reset simulates the whole episode "
+            f"({v_reset_s:.2f} s of {v_reset_s + v_steps_s:.2f} s for {n} episodes), batched RK4 whose per-scenario "
+            "cost is the simulator's (see the sim section); the scalar envs pay that RK4 work at batch 1 plus overhead"
+        )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")
     return table

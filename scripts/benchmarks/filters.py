@@ -14,21 +14,22 @@ from benchmarks.common import BenchArgs, Table, median_time_s, yes
 class _FilterSizes:
     """Sizes of the filters section."""
 
-    n_episodes: int
-    """Episodes the native filters run batched (the vector env's num_envs)."""
+    batch_sizes: tuple[int, ...]
+    """Episodes the native filters run batched (the vector env's num_envs), one row each."""
     n_reports: int
     """Reports timed per episode (after the reset report)."""
     n_filterpy_ukf: int
-    """Episodes the filterpy UKF loops over; its time is scaled to ``n_episodes``."""
+    """Episodes the filterpy UKF loops over; its per-episode rate is the reference at every batch size."""
     n_filterpy_ekf: int
     """Episodes the filterpy EKF loops over; scaled likewise."""
 
 
-_FILTERS_FULL = _FilterSizes(n_episodes=256, n_reports=60, n_filterpy_ukf=8, n_filterpy_ekf=32)
-_FILTERS_QUICK = _FilterSizes(n_episodes=32, n_reports=12, n_filterpy_ukf=2, n_filterpy_ekf=4)
+_FILTERS_FULL = _FilterSizes(batch_sizes=(1, 64), n_reports=60, n_filterpy_ukf=8, n_filterpy_ekf=32)
+_FILTERS_QUICK = _FilterSizes(batch_sizes=(1, 8), n_reports=12, n_filterpy_ukf=2, n_filterpy_ekf=4)
 _FILTERS_ENV_ID = "psdse_gym/NewEngland39-v1"
 _FILTERS_SEED = 2000
-_FILTERS_TARGET = 50.0
+#: Native / filterpy rate targets, per filter and batch size (the full run's sizes).
+_FILTERS_TARGETS = {("UKF", 1): 20.0, ("UKF", 64): 50.0, ("EKF", 1): 5.0, ("EKF", 64): 50.0}
 #: Size of the square matmul that measures numpy's (BLAS) peak rate.
 _MATMUL_N = 1024
 
@@ -65,6 +66,21 @@ def _step_times(estimator, observations) -> list[float]:
     return times
 
 
+def _transition_times(name, native, model, full_model, stage, repeats) -> tuple[float, float, str]:
+    """The model's transition alone: ``(s natively for the batch, s per episode as the filterpy
+    reference calls it, what it is)``, at the native filter's last states."""
+    one = full_model.take(slice(0, 1))
+    if name == "EKF":
+        x = native.x.copy()
+        native_s = median_time_s(lambda: model.f_jacobian(x, stage), repeats)
+        ref_s = median_time_s(lambda: one.f_jacobian(x[:1], stage[:1]), repeats)
+        return native_s, ref_s, f"f_jacobian ({model.substeps_per_report} RK4 sub-steps)"
+    sigmas = native.sigmas_f.copy()
+    native_s = median_time_s(lambda: model.f(sigmas, stage), repeats)
+    ref_s = sigmas.shape[1] * median_time_s(lambda: one.f(sigmas[:1, 0], stage[:1]), repeats)
+    return native_s, ref_s, f"f on {sigmas.shape[1]} sigma points"
+
+
 def bench_filters(args: BenchArgs) -> Table:
     """Batched native EKF/UKF vs the filterpy references looping over the same ieee39 episodes.
 
@@ -84,55 +100,91 @@ def bench_filters(args: BenchArgs) -> Table:
     from baselines.ukf import UKF
 
     sizes = _FILTERS_QUICK if args.quick else _FILTERS_FULL
-    b, t = sizes.n_episodes, sizes.n_reports
+    b, t = max(sizes.batch_sizes), sizes.n_reports
     envs = gym.make_vec(_FILTERS_ENV_ID, num_envs=b, vectorization_mode="vector_entry_point")
     obs, info = envs.reset(seed=_FILTERS_SEED)
     observations = [obs]
     for _ in range(t):
         obs, *_ = envs.step(info["prior_mean"])
         observations.append(obs)
-    model = envs.unwrapped.model
-    n, m = model.n_states, model.n_channels
+    full_model = envs.unwrapped.model
+    n, m = full_model.n_states, full_model.n_channels
 
     def episode_rows(e):
         return [{key: value[e] for key, value in o.items()} for o in observations]
 
+    def first_rows(k):
+        return [{key: value[:k] for key, value in o.items()} for o in observations]
+
     table = Table(
-        title=f"filters: {_FILTERS_ENV_ID}, {b} episodes batched, {t} reports (2n = {n} states, m = {m} channels)",
+        title=f"filters: {_FILTERS_ENV_ID}, batches of {' and '.join(map(str, sizes.batch_sizes))} episodes, "
+        f"{t} reports (2n = {n} states, m = {m} channels)",
         columns=["quantity", "value", "target", "met"],
     )
     rows = []
-    ukf = UKF(model)
-    for name, native, ref_cls, n_loop in (
-        ("UKF", ukf, FilterpyUKF, sizes.n_filterpy_ukf),
-        ("EKF", EKF(model), FilterpyEKF, sizes.n_filterpy_ekf),
+    repeats = max(3, args.repeats // 4)
+    stage_b = observations[-1]["stage"]
+    for name, native_cls, ref_cls, n_loop in (
+        ("UKF", UKF, FilterpyUKF, sizes.n_filterpy_ukf),
+        ("EKF", EKF, FilterpyEKF, sizes.n_filterpy_ekf),
     ):
-        _step_times(type(native)(model), observations[:3])  # warm-up
-        native_step_s = statistics.median(_step_times(native, observations))
+        # The reference: one filterpy object per episode; its per-episode rate is the same at any batch size.
         ref_times, max_diff = [], 0.0
+        reference = native_cls(full_model)
+        _step_times(reference, observations)
         for e in range(n_loop):
-            ref = ref_cls(episode_view(model, e))
+            ref = ref_cls(episode_view(full_model, e))
             ref_times += _step_times(ref, episode_rows(e))
-            max_diff = max(max_diff, float(np.abs(ref.x if hasattr(ref, "x") else ref._state() - native.x[e]).max()))
+            ref_x = ref.x if hasattr(ref, "x") else ref._state()
+            max_diff = max(max_diff, float(np.abs(ref_x - reference.x[e]).max()))
         ref_step_s = statistics.median(ref_times)  # one episode, one report
-        native_rate, ref_rate = b / native_step_s, 1.0 / ref_step_s
-        ratio = native_rate / ref_rate
-        rows += [
-            [
-                f"native {name}, {b} batched",
-                f"{native_rate:,.0f} episode-steps/s ({1e3 * native_step_s:.1f} ms per step)",
-            ],
-            [
-                f"filterpy {name}, loop",
-                f"{ref_rate:,.0f} episode-steps/s ({1e3 * ref_step_s:.2f} ms per episode-step, "
-                f"{n_loop} episodes); final max |dx| vs native {max_diff:.1e}",
-            ],
-            [f"native / filterpy {name}", f"{ratio:.1f}x", f">= {_FILTERS_TARGET:g}x", yes(ratio >= _FILTERS_TARGET)],
-        ]
+        ref_rate = 1.0 / ref_step_s
+        rows.append([
+            f"filterpy {name}, loop",
+            f"{ref_rate:,.0f} episode-steps/s ({1e3 * ref_step_s:.2f} ms per episode-step, "
+            f"{n_loop} episodes); final max |dx| vs native {max_diff:.1e}",
+        ])
+        for batch in sizes.batch_sizes:
+            model = full_model.take(slice(0, batch))
+            obs_b = first_rows(batch)
+            _step_times(native_cls(model), obs_b[:3])  # warm-up
+            native = native_cls(model)
+            native_step_s = statistics.median(_step_times(native, obs_b))
+            native_rate = batch / native_step_s
+            ratio = native_rate / ref_rate
+            target = _FILTERS_TARGETS.get((name, batch))
+            # The model's transition alone, natively (one batched call) and as the reference calls it.
+            stage = stage_b[:batch]
+            transition_s, ref_transition_s, what = _transition_times(name, native, model, full_model, stage, repeats)
+            rows += [
+                [
+                    f"native {name}, {batch} batched",
+                    f"{native_rate:,.0f} episode-steps/s ({1e3 * native_step_s:.2f} ms per step; "
+                    f"model {what} {1e3 * transition_s:.2f} ms of it)",
+                ],
+                [
+                    f"native / filterpy {name}, batch {batch}", f"{ratio:.1f}x",
+                    "" if target is None else f">= {target:g}x", "" if target is None else yes(ratio >= target),
+                ],
+            ]
+            if target is not None and ratio < target:
+                # Both filters spend their transition in the same SystemModel code: the native
+                # filter saves only what it batches (episodes, sigma points) and its own algebra.
+                other_s = max(native_step_s - transition_s, 0.0)
+                ref_other_s = max(ref_step_s - ref_transition_s, 0.0)
+                table.notes.append(
+                    f"{name} batch {batch} misses {target:g}x: the model's {what} costs "
+                    f"{1e3 * transition_s:.2f} ms natively for {batch} episode(s) and "
+                    f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy calls it (the same numpy code); "
+                    f"filter algebra {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per episode in "
+                    f"filterpy; with free native algebra the ratio would still be {ref_step_s / transition_s:.1f}x "
+                    "(sequential RK4 sub-steps: Python and small-array call overhead at small batches)"
+                )
+    ukf = UKF(full_model)
+    model = full_model
 
     # Where the batched UKF step goes (model f and h on the sigma batch vs the filter's own
     # algebra), the rate of that algebra, and numpy's matmul rates in the same process.
-    repeats = max(3, args.repeats // 4)
     k = ukf.points.num_sigmas
     stage = observations[-1]["stage"]
     ukf_step_s = statistics.median(_step_times(ukf, observations))
