@@ -177,8 +177,10 @@ def bench_filters(args: BenchArgs) -> Table:
                     f"{1e3 * transition_s:.2f} ms natively for {batch} episode(s) and "
                     f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy calls it (the same numpy code); "
                     f"filter algebra {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per episode in "
-                    f"filterpy; with free native algebra the ratio would still be {ref_step_s / transition_s:.1f}x "
-                    "(sequential RK4 sub-steps: Python and small-array call overhead at small batches)"
+                    f"filterpy; with free native algebra the ratio would be at most "
+                    f"{batch * ref_step_s / transition_s:.1f}x ("
+                    + ("sequential RK4 sub-steps: Python and small-array call overhead" if batch == 1
+                       else "f's element cost: cos/sin and small BLAS calls per episode and evaluation") + ")"
                 )
     ukf = UKF(full_model)
     model = full_model
