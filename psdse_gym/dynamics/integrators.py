@@ -1,11 +1,9 @@
 """Fixed-step integrators of the swing equations: one RK4 step, its exact Jacobian, and the
 batched `RK4Integrator` that the simulator and the envs step with.
 
-The RK4 integrator advances all B scenarios of a `SwingSystem` on one time grid
-``t_k = t_0 + k dt``. No step straddles an event: a scenario with an event inside
-``(t_k, t_k + dt)`` takes a partial step to the event, switches stage and finishes the step,
-so the output grid stays uniform. The common step (no event) is one vectorized RK4 over
-the whole batch.
+The RK4 integrator advances all B scenarios of a `SwingSystem` on one time grid with exact
+stops at events (`psdse_gym.dynamics.event_grid`); the common step (no event) is one
+vectorized RK4 over the whole batch.
 """
 
 from __future__ import annotations
@@ -13,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from psdse_gym.dynamics.event_grid import EventGridIntegrator
 from psdse_gym.dynamics.swing import swing_jacobian, swing_rhs
-from psdse_gym.dynamics.system import EVENT_TIME_TOL_S, SwingSystem
-from psdse_gym.errors import SimulationError
+from psdse_gym.dynamics.system import SwingSystem
 
 
 def rk4_step(
@@ -88,8 +86,9 @@ def rk4_power_sensitivity(
     return sens
 
 
-class RK4Integrator:
-    """Stateful stepping of a `SwingSystem` on a uniform grid (what the envs and `simulate` use).
+class RK4Integrator(EventGridIntegrator):
+    """Stateful RK4 stepping of a `SwingSystem` on a uniform grid with exact event stops
+    (what the envs and `simulate` use; `EventGridIntegrator` has the grid and the events).
 
     Parameters
     ----------
@@ -102,31 +101,11 @@ class RK4Integrator:
     """
 
     def __init__(self, system: SwingSystem, dt_s: float, x: NDArray | None = None, t_s: float = 0.0):
-        if not (np.isfinite(dt_s) and dt_s > 0):
-            raise SimulationError(f"dt_s must be positive and finite, got {dt_s!r}")
-        self.system = system
-        self.dt_s = float(dt_s)
-        self.t0_s = float(t_s)
-        self.steps_taken = 0
-        self.x = np.array(system.x0 if x is None else x, dtype=float, copy=True)
-        self._stage = system.stage_at(self.t_s)
+        super().__init__(system, dt_s, x, t_s)
         self._y = system.y_red[np.arange(system.batch_size), self._stage]
 
-    @property
-    def t_s(self) -> float:
-        """Current time (grid time, no accumulated round-off)."""
-        return self.t0_s + self.steps_taken * self.dt_s
-
-    @property
-    def stage(self) -> NDArray[np.int64]:
-        """Stage in force at the current time, ``(B,)``."""
-        return self._stage
-
-    def _set_stage(self, stage: NDArray[np.int64]) -> None:
-        changed = np.flatnonzero(stage != self._stage)
-        if changed.size:
-            self._y[changed] = self.system.y_red[changed, stage[changed]]
-            self._stage = stage
+    def _switch_stages(self, changed: NDArray[np.int64], stage: NDArray[np.int64]) -> None:
+        self._y[changed] = self.system.y_red[changed, stage[changed]]
 
     def step(self, n_steps: int = 1, p_mech_pu: NDArray | None = None) -> NDArray[np.float64]:
         """Advance ``n_steps`` grid steps; return the new state ``(B, 2n)``.
@@ -136,47 +115,12 @@ class RK4Integrator:
         """
         sys = self.system
         p_mech = sys.p_mech_pu if p_mech_pu is None else p_mech_pu
-        for _ in range(n_steps):
-            t = self.t_s
-            t_next = t + self.dt_s
-            next_switch = _next_switch(sys.t_switch_s, self._stage)
-            inside = next_switch < t_next - EVENT_TIME_TOL_S
-            if not inside.any():
-                self.x = rk4_step(self.x, self.dt_s, self._y, sys.e_mag_pu, p_mech, sys.m_inertia, sys.d_pu)
-            else:
-                self._step_across_events(t, t_next, inside, p_mech)
-            self.steps_taken += 1
-            self._set_stage(sys.stage_at(self.t_s))
-        return self.x
 
-    def _step_across_events(self, t: float, t_next: float, inside: NDArray[np.bool_], p_mech: NDArray) -> None:
-        sys = self.system
-        idx = np.flatnonzero(inside)
-        x_start = self.x[idx]
-        # The whole batch takes the plain step (cheaper than gathering the scenarios without an
-        # event: rows are independent, so theirs are the same numbers); the few with an event
-        # inside the step are then redone from their start, in sub-steps that stop at each event.
-        self.x = rk4_step(self.x, self.dt_s, self._y, sys.e_mag_pu, p_mech, sys.m_inertia, sys.d_pu)
-        self.x[idx] = x_start
-        t_here = np.full(idx.size, t)
-        stage = self._stage[idx].copy()
-        while idx.size:
-            t_stop = np.minimum(_next_switch(sys.t_switch_s[idx], stage), t_next)
-            h = (t_stop - t_here)[:, None]
-            y = sys.y_red[idx, stage]
-            self.x[idx] = rk4_step(
-                self.x[idx], h, y, sys.e_mag_pu[idx], p_mech[idx], sys.m_inertia[idx], sys.d_pu[idx]
+        def advance(x, h, rows, stage):
+            if rows is None:
+                return rk4_step(x, h, self._y, sys.e_mag_pu, p_mech, sys.m_inertia, sys.d_pu)
+            return rk4_step(
+                x, h, sys.y_red[rows, stage], sys.e_mag_pu[rows], p_mech[rows], sys.m_inertia[rows], sys.d_pu[rows]
             )
-            t_here = t_stop
-            stage = np.sum(sys.t_switch_s[idx] <= t_here[:, None] + EVENT_TIME_TOL_S, axis=1)
-            going = t_here < t_next - EVENT_TIME_TOL_S
-            idx, t_here, stage = idx[going], t_here[going], stage[going]
 
-
-def _next_switch(t_switch_s: NDArray[np.float64], stage: NDArray[np.int64]) -> NDArray[np.float64]:
-    """Time of the next stage change after ``stage`` for each element (inf if none).
-
-    ``t_switch_s (B, S-1)`` as in `SwingSystem`; ``stage (B,)``.
-    """
-    padded = np.concatenate([t_switch_s, np.full((len(stage), 1), np.inf)], axis=1)
-    return padded[np.arange(len(stage)), stage]
+        return self._steps(n_steps, advance)

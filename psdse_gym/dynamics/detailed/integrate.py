@@ -1,10 +1,9 @@
 """Integration of a `DetailedSystem`: batched fixed-step RK4 with exact event stops, and a solve_ivp reference.
 
-The RK4 integrator advances all B episodes on one grid ``t_k = t_0 + k dt`` exactly as the
-classical `psdse_gym.dynamics.simulate.RK4Integrator` does: no step straddles an event; an
-episode with an event inside ``(t_k, t_k + dt)`` takes a partial step to the event, switches
-stage and finishes the step, so the output grid stays uniform. After every (partial) step the
-models with non-windup limits bring their states back inside them (`DetailedSystem.project`).
+The RK4 integrator advances all B episodes on one grid with exact stops at events, as the
+classical `psdse_gym.dynamics.integrators.RK4Integrator` does (both are an
+`psdse_gym.dynamics.event_grid.EventGridIntegrator`). After every (partial) step the models
+with non-windup limits bring their states back inside them (`DetailedSystem.project`).
 
 Why explicit RK4: with the network solved algebraically inside f, the detailed model is an ODE
 whose fastest built-in modes (exciter T_A ~ 0.02 s, transducers T_R ~ 0.02 s, GENROU's dampers
@@ -27,13 +26,9 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from psdse_gym.dynamics.detailed.system import DetailedSystem
+from psdse_gym.dynamics.event_grid import EventGridIntegrator
 from psdse_gym.dynamics.system import EVENT_TIME_TOL_S
 from psdse_gym.errors import SimulationError
-
-
-def _next_switch(t_switch_s: NDArray[np.float64], stage: NDArray[np.int64]) -> NDArray[np.float64]:
-    padded = np.concatenate([t_switch_s, np.full((len(stage), 1), np.inf)], axis=1)
-    return padded[np.arange(len(stage)), stage]
 
 
 def rk4_step(f: Callable[[NDArray], NDArray], x: NDArray, h: float | NDArray) -> NDArray[np.float64]:
@@ -45,8 +40,10 @@ def rk4_step(f: Callable[[NDArray], NDArray], x: NDArray, h: float | NDArray) ->
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-class DetailedIntegrator:
-    """Stateful RK4 stepping of a `DetailedSystem` on a uniform grid.
+class DetailedIntegrator(EventGridIntegrator):
+    """Stateful RK4 stepping of a `DetailedSystem` on a uniform grid with exact event stops
+    (`EventGridIntegrator` has the grid and the events); after every (partial) step the models
+    with non-windup limits project their states back inside them.
 
     Parameters
     ----------
@@ -59,77 +56,23 @@ class DetailedIntegrator:
     """
 
     def __init__(self, system: DetailedSystem, dt_s: float, x: NDArray | None = None, t_s: float = 0.0):
-        if not (np.isfinite(dt_s) and dt_s > 0):
-            raise SimulationError(f"dt_s must be positive and finite, got {dt_s!r}")
-        self.system = system
-        self.dt_s = float(dt_s)
-        self.t0_s = float(t_s)
-        self.steps_taken = 0
-        self.x = np.array(system.x0 if x is None else x, dtype=float, copy=True)
-        self._stage = system.stage_at(self.t_s)
+        super().__init__(system, dt_s, x, t_s)
         self._factors = system.network.stage_factors(self._stage)
-        self._projects = system.projects
 
-    @property
-    def t_s(self) -> float:
-        """Current time (grid time, no accumulated round-off)."""
-        return self.t0_s + self.steps_taken * self.dt_s
+    def _switch_stages(self, changed: NDArray[np.int64], stage: NDArray[np.int64]) -> None:
+        new = self.system.network.take(changed).stage_factors(stage[changed])
+        for mine, theirs in zip(self._factors, new):
+            mine[changed] = theirs
 
-    @property
-    def stage(self) -> NDArray[np.int64]:
-        """Stage in force at the current time, ``(B,)``."""
-        return self._stage
-
-    def _f(self, factors):
-        return lambda z: self.system.derivative(z, factors)
-
-    def _set_stage(self, stage: NDArray[np.int64]) -> None:
-        changed = np.flatnonzero(stage != self._stage)
-        if changed.size:
-            new = self.system.network.take(changed).stage_factors(stage[changed])
-            for mine, theirs in zip(self._factors, new):
-                mine[changed] = theirs
-            self._stage = stage
+    def _advance(self, x: NDArray, h, rows: NDArray[np.int64] | None, stage: NDArray[np.int64] | None) -> NDArray:
+        sys = self.system
+        factors = self._factors if rows is None else sys.network.take(rows).stage_factors(stage)
+        x_new = rk4_step(lambda z: sys.derivative(z, factors), x, h)
+        return sys.project(x_new, factors) if sys.projects else x_new
 
     def step(self, n_steps: int = 1) -> NDArray[np.float64]:
         """Advance ``n_steps`` grid steps; return the new state ``(B, N)``."""
-        sys = self.system
-        for _ in range(n_steps):
-            t = self.t_s
-            t_next = t + self.dt_s
-            inside = _next_switch(sys.t_switch_s, self._stage) < t_next - EVENT_TIME_TOL_S
-            if not inside.any():
-                self.x = rk4_step(self._f(self._factors), self.x, self.dt_s)
-                if self._projects:
-                    self.x = sys.project(self.x, self._factors)
-            else:
-                self._step_across_events(t, t_next, inside)
-            self.steps_taken += 1
-            self._set_stage(sys.stage_at(self.t_s))
-        return self.x
-
-    def _step_across_events(self, t: float, t_next: float, inside: NDArray[np.bool_]) -> None:
-        sys = self.system
-        idx = np.flatnonzero(inside)
-        x_start = self.x[idx]
-        # As the classical integrator: the whole batch takes the plain step, then the episodes
-        # with an event inside it are redone from their start in sub-steps that stop at each event.
-        self.x = rk4_step(self._f(self._factors), self.x, self.dt_s)
-        if self._projects:
-            self.x = sys.project(self.x, self._factors)
-        self.x[idx] = x_start
-        t_here = np.full(idx.size, t)
-        stage = self._stage[idx].copy()
-        while idx.size:
-            t_stop = np.minimum(_next_switch(sys.t_switch_s[idx], stage), t_next)
-            h = (t_stop - t_here)[:, None]
-            factors = sys.network.take(idx).stage_factors(stage)
-            x_new = rk4_step(self._f(factors), self.x[idx], h)
-            self.x[idx] = sys.project(x_new, factors) if self._projects else x_new
-            t_here = t_stop
-            stage = np.sum(sys.t_switch_s[idx] <= t_here[:, None] + EVENT_TIME_TOL_S, axis=1)
-            going = t_here < t_next - EVENT_TIME_TOL_S
-            idx, t_here, stage = idx[going], t_here[going], stage[going]
+        return self._steps(n_steps, self._advance)
 
 
 #: `run_rk4` integrates larger batches this many episodes at a time: the per-call overhead is
