@@ -102,6 +102,24 @@ class EvaluationResult:
         lines += ["  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in rows]
         return "\n".join(lines)
 
+    def markdown(self) -> str:
+        """The results as a Markdown table, one row per estimator (the README's results tables)."""
+        env = self.env_id.split("/")[-1]
+        lines = [
+            "| env | estimator | δ RMSE (deg) [95 % CI] | Δω RMSE (rad/s) [95 % CI] | mean NEES (dof) "
+            "| NEES in the 95 % band | NLL per report [95 % CI] | diverged | µs/step |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in self.estimators.values():
+            (d_lo, d_hi), (w_lo, w_hi), (n_lo, n_hi) = r.rmse_delta_deg_ci, r.rmse_omega_rad_s_ci, r.nll_mean_ci
+            lines.append(
+                f"| {env} | {r.name} | {r.rmse_delta_deg:.4f} [{d_lo:.4f}, {d_hi:.4f}] "
+                f"| {r.rmse_omega_rad_s:.5f} [{w_lo:.5f}, {w_hi:.5f}] | {r.nees_mean:.4g} ({r.nees_dof}) "
+                f"| {100 * r.nees_in_band_share:.0f} % | {r.nll_mean:.2f} [{n_lo:.2f}, {n_hi:.2f}] "
+                f"| {100 * r.divergence_rate:.0f} % | {r.us_per_episode_step:.0f} |"
+            )
+        return "\n".join(lines)
+
     def to_json(self) -> str:
         data = asdict(self)
         data.pop("trajectories")

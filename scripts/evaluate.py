@@ -86,6 +86,7 @@ class Args:
         default="", metadata={"help": "folder of the unit files, to resume (default with --ray: runs/<name>)"}
     )
     retries: int = field(default=2, metadata={"help": "times a failing unit is run again before it is reported"})
+    markdown: bool = field(default=False, metadata={"help": "print the table as Markdown (as the README has it)"})
 
     def sweep(self, name: str) -> SweepConfig | None:
         """The sweep settings, or ``None`` for the plain serial run (no sweep option given)."""
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(f"{args.env}: {args.episodes} episodes, seeds {args.seed}..{args.seed + args.episodes - 1}")
     if result.estimators:
-        print(result.table())
+        print(result.markdown() if args.markdown else result.table())
     print(f"\nwrote {json_path} and {csv_path} (commit {result.provenance['git_commit']})")
     if result.failures:
         print(f"\n{len(result.failures)} units failed (their estimators are left out):", file=sys.stderr)

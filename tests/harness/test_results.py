@@ -53,3 +53,17 @@ def test_results_are_not_written_into_a_file(tmp_path):
     (tmp_path / "run").write_text("a file")
     with pytest.raises(AtomicSetError, match="it is a file, not a directory"):
         _result(0.5).save(tmp_path / "run")
+
+
+def test_the_markdown_table_has_one_row_per_estimator_with_its_intervals():
+    result = _result(0.5)
+    ekf = result.estimators["ekf"]
+    ekf.rmse_delta_deg_ci, ekf.rmse_omega_rad_s_ci = (0.25, 0.75), (0.125, 1.0)
+    ekf.nll_mean, ekf.nll_mean_ci = -3.0, (-3.5, -2.5)
+    header, rule, row = result.markdown().splitlines()
+    assert header.count("|") == rule.count("|") == row.count("|") == 10
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells == [
+        "WSCC9-v1", "ekf", "0.5000 [0.2500, 0.7500]", "0.50000 [0.12500, 1.00000]", "1 (6)", "100 %",
+        "-3.00 [-3.50, -2.50]", "0 %", "1",
+    ]

@@ -155,3 +155,9 @@ def test_a_checkpoint_of_ones_own_from_the_command_line(script, tiny_trainer, tm
     elsewhere = [*COMMON, "--estimators", "ekf", "--checkpoint", f"mine={path}", "--out-dir", str(tmp_path)]
     assert script.main(elsewhere) == 2  # trained on another env (kwargs): refused up front
     assert "no checkpoint of ['mine'] was trained on psdse_gym/WSCC9-Paper-v1 with these" in capsys.readouterr().err
+
+
+def test_markdown_prints_the_table_as_the_readme_has_it(script, tmp_path, capsys):
+    assert script.main([*COMMON, "--estimators", "ekf", "--out-dir", str(tmp_path), "--markdown"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert rows[0].startswith("| env | estimator |") and rows[1].split(" | ")[1] == "ekf"
