@@ -1,4 +1,4 @@
-"""The shipped learned estimators' covariances are calibrated on held-out episodes.
+"""Every shipped learned estimator's covariance is calibrated on held-out episodes of the env it was trained on.
 
 Reference: the chi-square distribution with 2n degrees of freedom, which the NEES of a
 calibrated Gaussian estimate follows. Held-out: test seeds 0, 1, ... (training draws from
@@ -21,12 +21,16 @@ from scipy.stats import chi2
 
 pytest.importorskip("torch")
 
-from baselines.learned.checkpoint import CheckpointError, shipped_checkpoint  # noqa: E402
+from baselines.learned.checkpoint import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint  # noqa: E402
 from psdse_harness.evaluate import run_episodes  # noqa: E402
 from psdse_harness.estimators import estimator_factory  # noqa: E402
 from psdse_harness.sweep import batch_envs  # noqa: E402
 
-ENV_ID = "psdse_gym/WSCC9-v1"
+#: Every shipped checkpoint, as ``(env id, kind)`` from its file name ``<EnvName>-<kind>.pt``.
+SHIPPED = [
+    (f"psdse_gym/{path.stem.rsplit('-', 1)[0]}", path.stem.rsplit("-", 1)[1])
+    for path in sorted(CHECKPOINT_DIR.glob("*.pt"))
+]
 #: Held-out test episodes (seeds 0..EPISODES-1).
 EPISODES = 16
 #: Mean NEES / state dimension within these factors.
@@ -37,19 +41,24 @@ COVERAGE_BOUNDS = (0.85, 0.995)
 MISCALIBRATION = 2.0
 
 
-def _scores(kind: str) -> tuple[np.ndarray, int]:
+def _scores(env_id: str, kind: str) -> tuple[np.ndarray, int]:
     try:
-        shipped_checkpoint(kind, ENV_ID)
+        shipped_checkpoint(kind, env_id)
     except CheckpointError as exc:
-        pytest.fail(f"no shipped {kind} checkpoint for {ENV_ID}: {exc}")
-    for start, envs in batch_envs(ENV_ID, 0, EPISODES, EPISODES, {}):  # one batch
+        pytest.fail(f"no shipped {kind} checkpoint for {env_id}: {exc}")
+    for start, envs in batch_envs(env_id, 0, EPISODES, EPISODES, {}):  # one batch
         run = run_episodes(envs, estimator_factory(kind), start)
     return run["nees"], run["errors"].shape[-1]
 
 
-@pytest.fixture(scope="module", params=["gru", "kalmannet"])
+def test_every_kind_ships_for_the_clean_task():
+    assert {kind for env_id, kind in SHIPPED if env_id == "psdse_gym/WSCC9-Clean-v1"} == {"gru", "kalmannet"}
+
+
+@pytest.fixture(scope="module", params=SHIPPED, ids=lambda p: f"{p[0].split('/')[-1]}-{p[1]}")
 def held_out(request):
-    return request.param, *_scores(request.param)
+    env_id, kind = request.param
+    return f"{kind} on {env_id}", *_scores(env_id, kind)
 
 
 def test_mean_nees_is_near_the_state_dimension(held_out):
