@@ -10,7 +10,7 @@ classical machine data from a sidecar beside it, ``case.m`` -> ``case.machines.c
 
 one row per generator row of the case, on the system base (H in s, x'_d and R_a in pu, D in
 pu power per rad/s); several generators at one bus in file order. Without a sidecar the
-default rule (`psdse_gym.cases.library.default_machines`) gives every generator the same
+default rule (`psdse_gym.cases.default_machines`) gives every generator the same
 machine on its own rating, and `warn_default_machines` says so in a logging warning, naming
 the built-in case whose network the file is, if it is one (a copied ``case14.m`` with one
 load changed is still the IEEE 14-bus network, but it does not get the IEEE 14 machines).

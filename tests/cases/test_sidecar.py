@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from psdse_gym.cases import load_case, sidecar_path, write_machine_sidecar
-from psdse_gym.cases.library import BUILTIN_CASES, default_machines
+from psdse_gym.cases import default_machines
+from psdse_gym.cases.library import BUILTIN_CASES
 from psdse_gym.cases.sidecar import MACHINE_DATA_CASES, builtin_twin
 from psdse_gym.errors import CaseError
 from script_helpers import load_script

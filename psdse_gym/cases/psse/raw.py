@@ -635,7 +635,7 @@ def raw_to_case(tables: RawTables, name: str) -> Case:
     the default rule (`psdse_gym.cases.default_machines`) with R_a and x'_d from each unit's
     ZSORCE ``ZR + j ZX`` (on ``MBASE``) converted to the system base, where ``ZX > 0``.
     """
-    from psdse_gym.cases.library import default_machines  # the library imports this module
+    from psdse_gym.cases.machine_data import default_machines  # it imports this package: a cycle at import time
 
     source, base = tables.source, tables.base_mva
     bus_rows, isolated = _buses(tables)
