@@ -53,6 +53,10 @@ _SCALING_ESTIMATORS = {
     "DUKF (decentralized)": ("DUKF", {}),
 }
 _SCALING_SCALABLE_EKF = "EKF (averaged F, information)"
+#: Target for the scalable EKF's report on the ~2000-bus system in dense 2n x 2n matmul
+#: equivalents (its time over one such product's, same run): the algorithm's own flop count
+#: is about 5.2 of them (the block expm, F P F^T, the Cholesky factors and the update).
+_SCALING_TARGET_MATMULS = 6.0
 
 
 def _time_and_peak(func: Callable[[], object], budget_s: float, repeats: int) -> tuple[float, float, int]:
@@ -138,6 +142,15 @@ def _profile_scalable_ekf(est, obs, repeats: int, budget_s: float) -> str:
     times = {name: _time_and_peak(func, budget_s, repeats)[0] for name, func in parts.items()}
     total = sum(times.values())
     return ", ".join(f"{name} {1e3 * s:.1f} ms ({100 * s / total:.0f} %)" for name, s in times.items())
+
+
+def _dense_matmul_s(n_states: int, repeats: int, budget_s: float) -> float:
+    """Median seconds of one dense ``(n_states x n_states) @ (n_states x n_states)`` float64 product."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((2, n_states, n_states))
+    return _time_and_peak(lambda: a @ b, budget_s, repeats)[0]
 
 
 def bench_scaling(args: BenchArgs) -> Table:
@@ -232,6 +245,22 @@ def bench_scaling(args: BenchArgs) -> Table:
         table.notes.append(
             f"{case} {_SCALING_SCALABLE_EKF} profile: {_profile_scalable_ekf(est, obs, 5, sizes.budget_s)}"
         )
+        n_states = est.model.n_states
+        matmul_s = _dense_matmul_s(n_states, 5, sizes.budget_s)
+        equivalents = 1e-3 * ekf_ms / matmul_s
+        full_size = case == SCALING_CASES[-1][0]
+        met_mm = ("yes" if equivalents <= _SCALING_TARGET_MATMULS else "NO") if full_size else "not run"
+        table.notes.append(
+            f"{case} {_SCALING_SCALABLE_EKF}: one report = {equivalents:.1f} dense {n_states}x{n_states} matmuls "
+            f"(one takes {1e3 * matmul_s:.2f} ms, {2 * n_states**3 / matmul_s / 1e9:.1f} GFLOP/s, this run); "
+            f"target on ~2000 buses <= {_SCALING_TARGET_MATMULS:g}, met: {met_mm}"
+        )
+        if full_size and equivalents > _SCALING_TARGET_MATMULS:
+            table.notes.append(
+                f"missed: the report costs {equivalents:.1f} matmul-equivalents against the algorithm's ~5.2; the "
+                "profile above says which step holds the rest (each is a separate numpy/BLAS call on the "
+                "full 2n x 2n arrays, none fused)"
+            )
         args.scaling_plot.parent.mkdir(parents=True, exist_ok=True)
         _plot_scaling(series, args.scaling_plot)
         table.notes.append(f"log-log plot: {args.scaling_plot}")

@@ -35,6 +35,7 @@ def test_scaling_quick_runs_on_the_small_cases(bench, tmp_path):
     assert all(row[5].startswith("n^") and row[5] != "n^nan" and row[7] == 2 for row in growth)  # two cases fitted
     notes = " ".join(table.notes)
     assert "OPENBLAS_NUM_THREADS=" in notes and "profile:" in notes and "met: not run" in notes
+    assert "matmuls (one takes" in notes and "GFLOP/s" in notes  # the report in matmul-equivalents
     assert plot.stat().st_size > 0
     assert not list(tmp_path.glob(".*.tmp"))  # written atomically: no temporary file left
 
