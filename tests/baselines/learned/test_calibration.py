@@ -10,10 +10,14 @@ over- or under-confident covariance moves it by the square of its error), and th
 reports whose NEES lies inside the chi-square 95 % region (coverage of the 95 % ellipsoid)
 is near 95 %. The bounds are loose enough for a network fitted on a few hundred training
 episodes and tight enough that a covariance off by a factor of 2 in standard deviation
-(4 in NEES) fails both.
+(4 in NEES) fails both. The coverage check applies to the tasks with Gaussian PMU noise
+only: a right covariance of Student-t errors has the right mean NEES but not the chi-square
+coverage.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import pytest
@@ -41,6 +45,12 @@ COVERAGE_BOUNDS = (0.85, 0.995)
 MISCALIBRATION = 2.0
 
 
+#: Those whose task has Gaussian PMU noise: on HeavyTail (Student-t noise) the errors are not
+#: Gaussian, so a right covariance still gives the right mean NEES but not chi-square coverage.
+SHIPPED_GAUSSIAN_NOISE = [(env_id, kind) for env_id, kind in SHIPPED if "HeavyTail" not in env_id]
+
+
+@functools.lru_cache(maxsize=None)
 def _scores(env_id: str, kind: str) -> tuple[np.ndarray, int]:
     try:
         shipped_checkpoint(kind, env_id)
@@ -55,8 +65,18 @@ def test_every_kind_ships_for_the_clean_task():
     assert {kind for env_id, kind in SHIPPED if env_id == "psdse_gym/WSCC9-Clean-v1"} == {"gru", "kalmannet"}
 
 
-@pytest.fixture(scope="module", params=SHIPPED, ids=lambda p: f"{p[0].split('/')[-1]}-{p[1]}")
+def _label(pair: tuple[str, str]) -> str:
+    return f"{pair[0].split('/')[-1]}-{pair[1]}"
+
+
+@pytest.fixture(scope="module", params=SHIPPED, ids=_label)
 def held_out(request):
+    env_id, kind = request.param
+    return f"{kind} on {env_id}", *_scores(env_id, kind)
+
+
+@pytest.fixture(scope="module", params=SHIPPED_GAUSSIAN_NOISE, ids=_label)
+def held_out_gaussian_noise(request):
     env_id, kind = request.param
     return f"{kind} on {env_id}", *_scores(env_id, kind)
 
@@ -68,8 +88,8 @@ def test_mean_nees_is_near_the_state_dimension(held_out):
     assert not NEES_RATIO_BOUNDS[0] < ratio * MISCALIBRATION**2 < NEES_RATIO_BOUNDS[1]
 
 
-def test_the_95_percent_ellipsoid_covers_about_95_percent(held_out):
-    kind, nees, dof = held_out
+def test_the_95_percent_ellipsoid_covers_about_95_percent(held_out_gaussian_noise):
+    kind, nees, dof = held_out_gaussian_noise
     inside = nees <= chi2.ppf(0.95, dof)
     coverage = float(np.mean(inside))
     assert COVERAGE_BOUNDS[0] < coverage < COVERAGE_BOUNDS[1], f"{kind}: coverage {coverage:.3f}"
