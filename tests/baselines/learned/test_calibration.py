@@ -69,13 +69,21 @@ def _label(pair: tuple[str, str]) -> str:
     return f"{pair[0].split('/')[-1]}-{pair[1]}"
 
 
-@pytest.fixture(scope="module", params=SHIPPED, ids=_label)
+def _params(pairs: list[tuple[str, str]]) -> list:
+    """The Clean checkpoints in the default suite, the others (seconds each) in the slow set."""
+    return [
+        pytest.param(p, id=_label(p), marks=() if p[0] == "psdse_gym/WSCC9-Clean-v1" else pytest.mark.slow)
+        for p in pairs
+    ]
+
+
+@pytest.fixture(scope="module", params=_params(SHIPPED))
 def held_out(request):
     env_id, kind = request.param
     return f"{kind} on {env_id}", *_scores(env_id, kind)
 
 
-@pytest.fixture(scope="module", params=SHIPPED_GAUSSIAN_NOISE, ids=_label)
+@pytest.fixture(scope="module", params=_params(SHIPPED_GAUSSIAN_NOISE))
 def held_out_gaussian_noise(request):
     env_id, kind = request.param
     return f"{kind} on {env_id}", *_scores(env_id, kind)

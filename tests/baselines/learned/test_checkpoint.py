@@ -167,10 +167,19 @@ def test_the_wscc9_checkpoints_are_shipped():
         assert path.name == f"{SHIPPED_CLEAN}-{kind}.pt" and path.exists()
 
 
-@pytest.mark.parametrize("path", sorted(CHECKPOINT_DIR.glob("*.pt")), ids=lambda p: p.name)
-def test_shipped_checkpoint_runs_in_the_harness(path):
-    """Every shipped file loads for its env and runs there (by name, as scripts/evaluate.py does),
-    with a covariance: NEES and NLL are finite."""
+#: Every shipped file; running each in the harness is in the slow set but for the Clean ones
+#: (the other tasks' runs cost seconds each, the Clean ones check the same code).
+SHIPPED_FILES = sorted(CHECKPOINT_DIR.glob("*.pt"))
+SHIPPED_RUNS = [
+    pytest.param(path, id=path.name, marks=() if path.name.startswith(SHIPPED_CLEAN) else pytest.mark.slow)
+    for path in SHIPPED_FILES
+]
+
+
+@pytest.mark.parametrize("path", SHIPPED_FILES, ids=lambda p: p.name)
+def test_shipped_checkpoint_file_is_what_its_name_says(path):
+    """Every shipped file is small, named ``<EnvName>-<kind>.pt`` for the env it was trained on,
+    found by name, made by this version, exported (no optimizer) and records its command."""
     assert path.stat().st_size < SHIPPED_MAX_BYTES
     env_name, kind = path.stem.rsplit("-", 1)
     env_id = f"psdse_gym/{env_name}"
@@ -179,6 +188,14 @@ def test_shipped_checkpoint_runs_in_the_harness(path):
     assert ckpt["env_id"] == env_id and ckpt["psdse_gym_version"] == psdse_gym.__version__
     assert "optimizer" not in ckpt
     assert ckpt["training"]["command"].startswith(f"python scripts/train.py --model {kind} --env {env_id}")
+
+
+@pytest.mark.parametrize("path", SHIPPED_RUNS)
+def test_shipped_checkpoint_runs_in_the_harness(path):
+    """Every shipped file runs on its env (by name, as scripts/evaluate.py does), with a
+    covariance: NEES and NLL are finite."""
+    env_name, kind = path.stem.rsplit("-", 1)
+    env_id = f"psdse_gym/{env_name}"
     result = evaluate(env_id, [kind], episodes=N_ENVS, seed=0).estimators[kind]
     assert result.rmse_delta_deg < SHIPPED_MAX_DELTA_DEG
     assert result.rmse_omega_rad_s < SHIPPED_MAX_OMEGA_RAD_S
