@@ -24,9 +24,20 @@ def leaderboard():
     return load_script("leaderboard")
 
 
-def test_every_estimator_and_task_is_on_the_board(leaderboard, tmp_path):
-    estimators = list(leaderboard.DEFAULT_ESTIMATORS)
+#: The board of two estimators in the default suite; of every default estimator (the particle
+#: filters among them cost seconds a task) in the slow set.
+BOARD_ESTIMATORS = [
+    pytest.param(("ekf", "ukf"), id="two-estimators"),
+    pytest.param(None, id="every-default-estimator", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize("chosen", BOARD_ESTIMATORS)
+def test_every_estimator_and_task_is_on_the_board(leaderboard, tmp_path, chosen):
+    estimators = list(leaderboard.DEFAULT_ESTIMATORS if chosen is None else chosen)
     argv = ["--systems", "WSCC9", "--episodes", "1", "--episode-length-s", BOARD_EPISODE_S, "--out-dir", str(tmp_path)]
+    if chosen is not None:
+        argv += ["--estimators", *chosen]
     assert leaderboard.main(argv) == 0
     markdown = (tmp_path / "leaderboard.md").read_text(encoding="utf-8")
     lines = markdown.splitlines()

@@ -16,13 +16,24 @@ import pytest
 ROOT = Path(__file__).resolve().parents[3]
 
 
-@pytest.mark.parametrize("module", ["psdse_gym", "baselines", "psdse_harness.evaluate", "baselines.learned",
-                                    "psdse_harness.datasets", "psdse_harness.estimators", "psdse_harness.progress",
-                                    "psdse_gym.wrappers"])
-def test_importing_does_not_import_torch(module):
-    code = f"import sys, {module}; sys.exit(1 if 'torch' in sys.modules else 0)"
+#: Imported one after the other in one fresh interpreter, torch checked after each: the first
+#: that pulls torch in is the one named (the ones before it did not).
+TORCH_FREE_MODULES = (
+    "psdse_gym", "psdse_gym.wrappers", "baselines", "baselines.learned", "psdse_harness.progress",
+    "psdse_harness.datasets", "psdse_harness.estimators", "psdse_harness.evaluate",
+)
+
+
+def test_importing_does_not_import_torch():
+    code = (
+        "import importlib, sys\n"
+        f"for name in {TORCH_FREE_MODULES!r}:\n"
+        "    importlib.import_module(name)\n"
+        "    if 'torch' in sys.modules:\n"
+        "        sys.exit(f'importing {name} imported torch')\n"
+    )
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, f"importing {module} imported torch\n{done.stderr}"
+    assert done.returncode == 0, done.stderr
 
 
 def test_the_harness_knows_the_learned_estimators():
