@@ -31,6 +31,8 @@ checkpoint of that kind trained on the same configuration.
 
 from __future__ import annotations
 
+import functools
+
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -108,12 +110,26 @@ def _registered_configuration(env_id: str) -> dict[str, str]:
 
 
 def _trained_configuration(path: Path) -> dict[str, str] | None:
-    """The canonical env kwargs a checkpoint file was trained on (None if it cannot be read)."""
+    """The canonical env kwargs a checkpoint file was trained on (None if it cannot be read).
+
+    Read once per file version (path, modification time, size): a lookup by configuration
+    otherwise loads every shipped file of a kind, weights and all.
+    """
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    items = _configuration_items(str(path), stat.st_mtime_ns, stat.st_size)
+    return None if items is None else dict(items)
+
+
+@functools.lru_cache(maxsize=256)
+def _configuration_items(path: str, mtime_ns: int, size: int) -> tuple[tuple[str, str], ...] | None:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception:  # torch raises several types for a corrupt or unsafe file
         return None
-    return dict(ckpt.get("env_kwargs", {})) if isinstance(ckpt, dict) else None
+    return tuple(dict(ckpt.get("env_kwargs", {})).items()) if isinstance(ckpt, dict) else None
 
 
 def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]:
