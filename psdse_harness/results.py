@@ -89,13 +89,11 @@ class EvaluationResult:
         rows = []
         for r in self.estimators.values():
             post = r.rmse_by_phase.get("post-fault", {}).get("delta_deg", float("nan"))
-            (d_lo, d_hi), (w_lo, w_hi), (n_lo, n_hi) = r.rmse_delta_deg_ci, r.rmse_omega_rad_s_ci, r.nll_mean_ci
+            delta, omega, nll = _interval_cells(r)
             rows.append([
-                r.name, f"{r.rmse_delta_deg:.4f} [{d_lo:.4f}, {d_hi:.4f}]",
-                f"{r.rmse_omega_rad_s:.5f} [{w_lo:.5f}, {w_hi:.5f}]", f"{post:.4f}",
+                r.name, delta, omega, f"{post:.4f}",
                 f"{r.nees_mean:.2f} (dof {r.nees_dof})", f"{100 * r.nees_in_band_share:.0f} %",
-                f"{r.nll_mean:.2f} [{n_lo:.2f}, {n_hi:.2f}]",
-                f"{100 * r.divergence_rate:.0f} %", f"{r.us_per_episode_step:.1f}",
+                nll, f"{100 * r.divergence_rate:.0f} %", f"{r.us_per_episode_step:.1f}",
             ])
         widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
         lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
@@ -111,12 +109,11 @@ class EvaluationResult:
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for r in self.estimators.values():
-            (d_lo, d_hi), (w_lo, w_hi), (n_lo, n_hi) = r.rmse_delta_deg_ci, r.rmse_omega_rad_s_ci, r.nll_mean_ci
+            delta, omega, nll = _interval_cells(r)
             lines.append(
-                f"| {env} | {r.name} | {r.rmse_delta_deg:.4f} [{d_lo:.4f}, {d_hi:.4f}] "
-                f"| {r.rmse_omega_rad_s:.5f} [{w_lo:.5f}, {w_hi:.5f}] | {r.nees_mean:.4g} ({r.nees_dof}) "
-                f"| {100 * r.nees_in_band_share:.0f} % | {r.nll_mean:.2f} [{n_lo:.2f}, {n_hi:.2f}] "
-                f"| {100 * r.divergence_rate:.0f} % | {r.us_per_episode_step:.0f} |"
+                f"| {env} | {r.name} | {delta} | {omega} | {r.nees_mean:.4g} ({r.nees_dof}) "
+                f"| {100 * r.nees_in_band_share:.0f} % | {nll} | {100 * r.divergence_rate:.0f} % "
+                f"| {r.us_per_episode_step:.0f} |"
             )
         return "\n".join(lines)
 
@@ -149,6 +146,16 @@ class EvaluationResult:
             directory, {RESULTS_JSON: self.to_json(), RESULTS_CSV: self.to_csv()}, RESULTS_MANIFEST
         )
         return paths[RESULTS_JSON], paths[RESULTS_CSV]
+
+
+def _interval_cells(r: EstimatorResult) -> tuple[str, str, str]:
+    """δ RMSE (deg), Δω RMSE (rad/s) and NLL, each as ``value [low, high]``, for both tables."""
+    (d_lo, d_hi), (w_lo, w_hi), (n_lo, n_hi) = r.rmse_delta_deg_ci, r.rmse_omega_rad_s_ci, r.nll_mean_ci
+    return (
+        f"{r.rmse_delta_deg:.4f} [{d_lo:.4f}, {d_hi:.4f}]",
+        f"{r.rmse_omega_rad_s:.5f} [{w_lo:.5f}, {w_hi:.5f}]",
+        f"{r.nll_mean:.2f} [{n_lo:.2f}, {n_hi:.2f}]",
+    )
 
 
 def _json_default(value: Any) -> Any:

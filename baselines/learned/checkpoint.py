@@ -32,7 +32,6 @@ checkpoint of that kind trained on the same configuration.
 from __future__ import annotations
 
 import functools
-
 from pathlib import Path
 from typing import Any, Mapping
 

@@ -7,8 +7,9 @@ uniform and every episode's trajectory is that of an integrator that stopped at 
 The common step (no event anywhere) is one vectorized step over the whole batch.
 
 The system needs ``x0 (B, N)``, ``t_switch_s (B, S-1)`` (the stage switch times, inf where
-none), ``batch_size`` and ``stage_at(t_s) -> (B,)``; the one-step method is the subclass's
-(`_advance`), and so is what it caches per stage (`_switch_stages`). The classical swing
+none), ``batch_size`` and ``stage_at(t_s) -> (B,)``; the subclass gives the one-step
+function (an ``Advance``, to `EventGridIntegrator._steps`) and what it caches per stage
+(`_switch_stages`). `rk4` is the classical Runge-Kutta step both integrators take. The classical swing
 system (`psdse_gym.dynamics.integrators.RK4Integrator`) and the detailed one
 (`psdse_gym.dynamics.detailed.integrate.DetailedIntegrator`) both step this way.
 """
@@ -28,6 +29,15 @@ from psdse_gym.errors import SimulationError
 #: from ``x``; ``rows=None`` is the whole batch in the stages in force, otherwise ``x`` holds the
 #: rows ``rows (R,)`` of the batch and ``stage (R,)`` their stages.
 Advance = Callable[[NDArray, Any, "NDArray[np.int64] | None", "NDArray[np.int64] | None"], NDArray]
+
+
+def rk4(f: Callable[[NDArray], NDArray], x: NDArray, h: float | NDArray) -> NDArray[np.float64]:
+    """One classical RK4 step of ``dx/dt = f(x)``, ``x (B, N)``, ``h`` scalar or ``(B, 1)``."""
+    k1 = f(x)
+    k2 = f(x + (0.5 * h) * k1)
+    k3 = f(x + (0.5 * h) * k2)
+    k4 = f(x + h * k3)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def next_switch_time(t_switch_s: NDArray[np.float64], stage: NDArray[np.int64]) -> NDArray[np.float64]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from psdse_gym.dynamics.event_grid import EventGridIntegrator
+from psdse_gym.dynamics.event_grid import EventGridIntegrator, rk4
 from psdse_gym.dynamics.swing import swing_jacobian, swing_rhs
 from psdse_gym.dynamics.system import SwingSystem
 
@@ -19,12 +19,8 @@ from psdse_gym.dynamics.system import SwingSystem
 def rk4_step(
     x: NDArray, h: float | NDArray, y_red: NDArray, e_mag: NDArray, p_mech: NDArray, m: NDArray, d: NDArray
 ) -> NDArray[np.float64]:
-    """One classical RK4 step of the swing equations, ``x (B, 2n)``, ``h`` scalar or ``(B, 1)``."""
-    k1 = swing_rhs(x, y_red, e_mag, p_mech, m, d)
-    k2 = swing_rhs(x + (0.5 * h) * k1, y_red, e_mag, p_mech, m, d)
-    k3 = swing_rhs(x + (0.5 * h) * k2, y_red, e_mag, p_mech, m, d)
-    k4 = swing_rhs(x + h * k3, y_red, e_mag, p_mech, m, d)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    """One classical RK4 step (`event_grid.rk4`) of the swing equations, ``x (B, 2n)``, ``h`` scalar or ``(B, 1)``."""
+    return rk4(lambda z: swing_rhs(z, y_red, e_mag, p_mech, m, d), x, h)
 
 
 def rk4_step_jacobian(

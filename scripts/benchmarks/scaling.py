@@ -55,8 +55,10 @@ _SCALING_ESTIMATORS = {
 _SCALING_SCALABLE_EKF = "EKF (averaged F, information)"
 #: Target for the scalable EKF's report on the ~2000-bus system in dense 2n x 2n matmul
 #: equivalents (its time over one such product's, same run): the algorithm's own flop count
-#: is about 5.2 of them (the block expm, F P F^T, the Cholesky factors and the update).
+#: is `_SCALING_ALGORITHM_MATMULS` of them (the block expm, F P F^T, the Cholesky factors and the update).
 _SCALING_TARGET_MATMULS = 6.0
+#: The algorithm's own count of those matmul-equivalents (the floor the target leaves room above).
+_SCALING_ALGORITHM_MATMULS = 5.2
 
 
 def _time_and_peak(func: Callable[[], object], budget_s: float, repeats: int) -> tuple[float, float, int]:
@@ -257,7 +259,8 @@ def bench_scaling(args: BenchArgs) -> Table:
         )
         if full_size and equivalents > _SCALING_TARGET_MATMULS:
             table.notes.append(
-                f"missed: the report costs {equivalents:.1f} matmul-equivalents against the algorithm's ~5.2; the "
+                f"missed: the report costs {equivalents:.1f} matmul-equivalents against the algorithm's "
+                f"~{_SCALING_ALGORITHM_MATMULS:g}; the "
                 "profile above says which step holds the rest (each is a separate numpy/BLAS call on the "
                 "full 2n x 2n arrays, none fused)"
             )

@@ -18,7 +18,6 @@ allow (the bench and the tests measure both against a tight `solve_ivp` referenc
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from itertools import pairwise
 
 import numpy as np
@@ -26,18 +25,9 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from psdse_gym.dynamics.detailed.system import DetailedSystem
-from psdse_gym.dynamics.event_grid import EventGridIntegrator
+from psdse_gym.dynamics.event_grid import EventGridIntegrator, rk4
 from psdse_gym.dynamics.system import EVENT_TIME_TOL_S
 from psdse_gym.errors import SimulationError
-
-
-def rk4_step(f: Callable[[NDArray], NDArray], x: NDArray, h: float | NDArray) -> NDArray[np.float64]:
-    """One classical RK4 step of ``dx/dt = f(x)``, ``x (B, N)``, ``h`` scalar or ``(B, 1)``."""
-    k1 = f(x)
-    k2 = f(x + (0.5 * h) * k1)
-    k3 = f(x + (0.5 * h) * k2)
-    k4 = f(x + h * k3)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 class DetailedIntegrator(EventGridIntegrator):
@@ -67,7 +57,7 @@ class DetailedIntegrator(EventGridIntegrator):
     def _advance(self, x: NDArray, h, rows: NDArray[np.int64] | None, stage: NDArray[np.int64] | None) -> NDArray:
         sys = self.system
         factors = self._factors if rows is None else sys.network.take(rows).stage_factors(stage)
-        x_new = rk4_step(lambda z: sys.derivative(z, factors), x, h)
+        x_new = rk4(lambda z: sys.derivative(z, factors), x, h)
         return sys.project(x_new, factors) if sys.projects else x_new
 
     def step(self, n_steps: int = 1) -> NDArray[np.float64]:

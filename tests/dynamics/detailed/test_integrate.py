@@ -7,7 +7,8 @@ import pytest
 from detailed_helpers import wscc9_with
 
 from psdse_gym.dynamics import BusFault, FaultClear, LineTrip, Scenario
-from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator, rk4_step, run_rk4, run_solve_ivp
+from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator, run_rk4, run_solve_ivp
+from psdse_gym.dynamics.event_grid import rk4
 from psdse_gym.dynamics.detailed.system import build_detailed_system
 from psdse_gym.errors import SimulationError
 
@@ -60,8 +61,8 @@ def test_events_inside_a_step_are_stopped_at():
     t0 = k * dt
     pre = system.network.stage_factors(np.array([0]))
     fault = system.network.stage_factors(np.array([1]))
-    x_mid = rk4_step(lambda z: system.derivative(z, pre), x_before, 0.10013 - t0)
-    x_end = rk4_step(lambda z: system.derivative(z, fault), x_mid, t0 + dt - 0.10013)
+    x_mid = rk4(lambda z: system.derivative(z, pre), x_before, 0.10013 - t0)
+    x_end = rk4(lambda z: system.derivative(z, fault), x_mid, t0 + dt - 0.10013)
     np.testing.assert_allclose(integrator.x, x_end, atol=1e-15)
     np.testing.assert_allclose(integrator.t_s, (k + 1) * dt, atol=0.0)
 
