@@ -41,12 +41,17 @@ BOOTSTRAP_RESAMPLES = 2000
 
 
 def rmse(errors: NDArray, where: NDArray[np.bool_] | None = None, axis: tuple[int, ...] | None = None) -> NDArray:
-    """Root mean square of ``errors`` over ``axis`` (all by default), optionally only ``where``."""
+    """Root mean square of ``errors`` over ``axis`` (all by default), optionally only ``where``.
+
+    NaN entries (a state the truth has not: `DetailedEpisodeEngine.scored_index`) are left out;
+    the RMSE of none is NaN.
+    """
     sq = np.square(errors)
-    if where is not None:
-        sq = np.where(where, sq, np.nan)
-    with np.errstate(invalid="ignore"):
-        return np.sqrt(np.nanmean(sq, axis=axis))
+    counted = np.isfinite(sq) if where is None else np.isfinite(sq) & where
+    total = np.sum(np.where(counted, sq, 0.0), axis=axis)
+    count = np.sum(counted, axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(count > 0, total / np.maximum(count, 1), np.nan))
 
 
 def angle_and_speed_rmse(errors: NDArray, where: NDArray[np.bool_] | None = None) -> tuple[float, float]:
@@ -116,11 +121,16 @@ def nees_band(dof: int, n_episodes: int, confidence: float = 0.95) -> tuple[floa
 
 def diverged(errors: NDArray) -> NDArray[np.bool_]:
     """Per episode ``(E,)`` from ``errors (E, T, 2n)``: non-finite, or an angle error above
-    `DIVERGENCE_ANGLE_RAD` in the final `DIVERGENCE_TAIL` of the episode."""
+    `DIVERGENCE_ANGLE_RAD` in the final `DIVERGENCE_TAIL` of the episode.
+
+    A state whose errors are NaN at every report is not scored (an estimator model's state the
+    truth has not, e.g. the classical model's angle on a detailed env): it counts as neither.
+    """
     t = errors.shape[-2]
     n = errors.shape[-1] // 2
-    tail = errors[..., int(np.floor(t * (1.0 - DIVERGENCE_TAIL))) :, angle_slice(n)]
-    finite = np.all(np.isfinite(errors), axis=(-2, -1))
+    unscored = np.all(np.isnan(errors), axis=-2, keepdims=True)
+    finite = np.all(np.isfinite(errors) | unscored, axis=(-2, -1))
+    tail = np.where(unscored, 0.0, errors)[..., int(np.floor(t * (1.0 - DIVERGENCE_TAIL))) :, angle_slice(n)]
     with np.errstate(invalid="ignore"):
         big = np.nanmax(np.abs(tail), axis=(-2, -1)) > DIVERGENCE_ANGLE_RAD
     return ~finite | big

@@ -55,15 +55,20 @@ def run_episodes(
     covariance of that report), and checks its errors against the truth the env tells at the
     episode's end.
 
-    Returns the per-report errors ``(E, T, 2n)``, NEES and NLL ``(E, T)`` (NaN without a
-    covariance), phases ``(E, T)`` (indices into `PHASES`), estimates ``(E, T, 2n)``,
-    variances ``(E, T, 2n)`` (the covariance's diagonal; NaN without one), truths
-    ``(E, T, 2n)`` and the estimator's time.
+    Returns the per-report errors of the rotor angles (rad) and speeds (rad/s) ``(E, T, 2n)``
+    (on a detailed env, those of its state: `DetailedEpisodeEngine.to_angle_speed`), NEES and
+    NLL ``(E, T)`` over the scored states (``engine.scored_index``: the whole state but on a
+    detailed env whose estimator model holds states the truth has not; NaN without a
+    covariance) and their number ``nees_dof`` ``(E,)``, phases ``(E, T)`` (indices into
+    `PHASES`), estimates ``(E, T, N)``, variances ``(E, T, N)`` (the covariance's diagonal; NaN
+    without one), truths ``(E, T, N)`` and the estimator's time.
     """
     check_scored_env(envs)
     obs, info = envs.reset(seed=seed)
     estimator = factory(EstimatorView(envs))
-    truth = envs.unwrapped.engine.x_true  # the referee's copy of every report's true state
+    engine = envs.unwrapped.engine
+    truth = engine.x_true  # the referee's copy of every report's true state
+    scored = engine.scored_index  # the states the truth has (a detailed estimator model may hold others)
     n_reports = envs.unwrapped.n_reports
     e = envs.num_envs
     d = envs.single_action_space.shape[0]
@@ -80,11 +85,11 @@ def run_episodes(
         elapsed += time.perf_counter() - start
         action = np.asarray(action, dtype=float).reshape(e, d)
         cov = getattr(estimator, "covariance", None)
-        errors[:, k] = state_error(action, truth[:, k])
+        errors[:, k] = state_error(action, truth[:, k], engine.angle_index)
         estimates[:, k] = action
         if cov is not None:
             cov = np.asarray(cov).reshape(e, d, d)
-            nees[:, k], nll[:, k] = metrics.nees_and_nll(errors[:, k], cov)
+            nees[:, k], nll[:, k] = metrics.nees_and_nll(errors[:, k, scored], cov[:, scored][:, :, scored])
             variances[:, k] = np.diagonal(cov, axis1=1, axis2=2)
         obs, _, _, _, step_info = envs.step(action)
         if progress is not None:
@@ -93,8 +98,9 @@ def run_episodes(
         raise EvaluationError("the referee's errors differ from the truth the env told at the episode's end")
     diagnostics = dict(getattr(estimator, "diagnostics", {}) or {})
     return {
-        "errors": errors, "nees": nees, "nll": nll, "phases": np.asarray(step_info["phases"]), "estimates": estimates,
-        "variances": variances, "truths": np.asarray(step_info["true_states"]), "seconds": elapsed, "calls": n_reports,
+        "errors": engine.to_angle_speed(errors), "nees_dof": np.full(e, len(scored)), "nees": nees, "nll": nll,
+        "phases": np.asarray(step_info["phases"]), "estimates": estimates, "variances": variances,
+        "truths": np.asarray(step_info["true_states"]), "seconds": elapsed, "calls": n_reports,
         "episode_steps": n_reports * e, "diagnostics": diagnostics,
     }
 
@@ -128,7 +134,8 @@ def _score(name: str, runs: Sequence[dict[str, Any]], seed: int) -> EstimatorRes
     nees = np.concatenate([r["nees"] for r in runs])
     nll = np.concatenate([r["nll"] for r in runs])
     phases = np.concatenate([r["phases"] for r in runs])
-    dof = errors.shape[-1]
+    # The NEES is over the estimator's whole state (a detailed model's N, not the 2n scored here).
+    dof = int(runs[0]["nees_dof"][0]) if "nees_dof" in runs[0] else errors.shape[-1]
     delta, omega = metrics.angle_and_speed_rmse(errors)
     in_band, band = metrics.nees_in_band_share(nees, dof)
     seconds = sum(r["seconds"] for r in runs)
@@ -331,7 +338,7 @@ class EvaluationUnit:
         return UnitOutput(arrays=arrays, meta={"batches": batches})
 
 
-_SCORE_KEYS = ("errors", "nees", "nll", "phases")
+_SCORE_KEYS = ("errors", "nees_dof", "nees", "nll", "phases")
 _TRAJECTORY_KEYS = _SCORE_KEYS + ("estimates", "variances", "truths")
 
 

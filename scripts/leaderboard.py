@@ -3,6 +3,7 @@
     python scripts/leaderboard.py --quick          # WSCC9 tasks only, 20 episodes each
     python scripts/leaderboard.py                  # all systems, 20 episodes each
     python scripts/leaderboard.py --ray            # the same on a local Ray cluster (or --ray ADDRESS)
+    python scripts/leaderboard.py --detailed       # the detailed-dynamics board: every estimator model
 
 Writes ``runs/leaderboard/leaderboard.md``, ``leaderboard.csv`` and, beside them,
 ``leaderboard.png``: the δ and Δω RMSE of every estimator on every task (log scale, 95 %
@@ -35,7 +36,8 @@ from psdse_harness.provenance import provenance
 from psdse_harness.results import EvaluationResult
 from psdse_harness.sweep import SweepConfig
 from psdse_harness.units import SweepError
-from psdse_gym.envs.tasks import SYSTEMS, TASKS
+from psdse_gym.detailed_model import ESTIMATOR_MODELS
+from psdse_gym.envs.tasks import DETAILED_SYSTEMS, DETAILED_TASK_NAMES, SYSTEMS, TASKS
 
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
 #: as native). Learned estimators need a checkpoint trained for the task; add them by name.
@@ -43,6 +45,13 @@ DEFAULT_ESTIMATORS = tuple(
     name for name, (target, _) in ESTIMATORS.items()
     if not name.endswith("-filterpy") and not target.startswith("baselines.learned")
 )
+#: Estimators on the detailed board: the model-based filters that take any model (the tuned-Q,
+#: adaptive and decentralized variants are built for the classical swing model).
+DETAILED_ESTIMATORS = ("ekf", "ukf", "ckf", "enkf", "pf", "robust-ukf")
+#: The particle filter runs on the detailed board's estimator models of at most this many states:
+#: its particles cannot cover the 44 to 123 states of the others (on Kundur's exact model, 20
+#: episodes: mean NEES 1.5e7 against 52, delta RMSE 3.7x the UKF's, at 16x its time).
+PF_MAX_STATES = 20
 #: Leaderboard seeds start here (apart from anything a learned model trains on).
 LEADERBOARD_SEED = 10_000
 #: Episodes per cell: enough for a 95 % interval over episodes to mean something.
@@ -54,9 +63,11 @@ FAILED = "failed"
 @dataclass
 class Args:
     quick: bool = False
+    detailed: bool = False
+    estimator_models: list[str] = field(default_factory=lambda: list(ESTIMATOR_MODELS))
     systems: list[str] = field(default_factory=list)
-    tasks: list[str] = field(default_factory=lambda: list(TASKS))
-    estimators: list[str] = field(default_factory=lambda: list(DEFAULT_ESTIMATORS))
+    tasks: list[str] = field(default_factory=list)
+    estimators: list[str] = field(default_factory=list)
     checkpoint: list[str] = field(default_factory=list)
     allow_other_env: bool = False
     episodes: int = 0
@@ -72,9 +83,24 @@ class Args:
 
     def resolved(self) -> Args:
         """Fill the sizes that depend on ``--quick``."""
-        systems = self.systems or (["WSCC9"] if self.quick else list(SYSTEMS))
+        if self.detailed:
+            systems = self.systems or (["Kundur"] if self.quick else list(DETAILED_SYSTEMS))
+            tasks = self.tasks or list(DETAILED_TASK_NAMES)
+            estimators = self.estimators or list(DETAILED_ESTIMATORS)
+        else:
+            systems = self.systems or (["WSCC9"] if self.quick else list(SYSTEMS))
+            tasks = self.tasks or list(TASKS)
+            estimators = self.estimators or list(DEFAULT_ESTIMATORS)
         episodes = self.episodes or MIN_EPISODES
-        return replace(self, systems=systems, episodes=episodes)
+        return replace(self, systems=systems, tasks=tasks, estimators=estimators, episodes=episodes)
+
+    def columns(self) -> list[tuple[str, str, dict]]:
+        """``(board key, env id, extra env kwargs)`` of every column: a task, and on the detailed
+        board a task with one estimator model (``"<id> [<model>]"``)."""
+        ids = [TASKS[task].env_id(system) for system in self.systems for task in self.tasks]
+        if not self.detailed:
+            return [(env_id, env_id, {}) for env_id in ids]
+        return [(f"{env_id} [{m}]", env_id, {"estimator_model": m}) for env_id in ids for m in self.estimator_models]
 
     def sweep(self) -> SweepConfig | None:
         """The sweep settings, or ``None`` for the plain serial run (no sweep option given)."""
@@ -88,13 +114,21 @@ class Args:
 
 def parse_args(argv: list[str] | None = None) -> Args:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help=f"WSCC9 only ({MIN_EPISODES} episodes per task)")
-    p.add_argument("--systems", nargs="+", default=[], help=f"systems, from {list(SYSTEMS)}")
-    p.add_argument("--tasks", nargs="+", default=list(TASKS), help=f"tasks, from {list(TASKS)}")
+    p.add_argument("--quick", action="store_true", help=f"WSCC9 (Kundur) only ({MIN_EPISODES} episodes per task)")
     p.add_argument(
-        "--estimators", nargs="+", default=list(DEFAULT_ESTIMATORS),
+        "--detailed", action="store_true",
+        help=f"the detailed-dynamics board: systems {list(DETAILED_SYSTEMS)}, tasks {list(DETAILED_TASK_NAMES)}, "
+        f"one column per estimator model, estimators {list(DETAILED_ESTIMATORS)}",
+    )
+    p.add_argument("--estimator-models", nargs="+", default=list(ESTIMATOR_MODELS),
+                   help=f"with --detailed: the estimator models, from {list(ESTIMATOR_MODELS)}")
+    p.add_argument("--systems", nargs="+", default=[],
+                   help=f"systems, from {list(SYSTEMS)} (with --detailed {list(DETAILED_SYSTEMS)})")
+    p.add_argument("--tasks", nargs="+", default=[], help=f"tasks, from {list(TASKS)} (default: all of the board)")
+    p.add_argument(
+        "--estimators", nargs="+", default=[],
         help=f"built-in names {sorted(ESTIMATORS)}, or package.module:Name / path/to/file.py:Name "
-        "(a class with from_env(env) or a factory(env)), optionally label=target",
+        "(a class with from_env(env) or a factory(env)), optionally label=target (default: the board's)",
     )
     p.add_argument(
         "--checkpoint", nargs="+", action="extend", default=[],
@@ -158,47 +192,59 @@ TABLES = (
 def run(args: Args) -> tuple[dict[str, dict[str, dict[str, float]]], dict[str, str]]:
     """``(board, failures)``: ``board[task_id][estimator] = cell metrics`` for every requested
     task and estimator that finished, and unit name -> error for the units that kept failing."""
-    unknown = [s for s in args.systems if s not in SYSTEMS] + [t for t in args.tasks if t not in TASKS]
+    systems, tasks = (DETAILED_SYSTEMS, DETAILED_TASK_NAMES) if args.detailed else (SYSTEMS, TASKS)
+    unknown = [s for s in args.systems if s not in systems] + [t for t in args.tasks if t not in tasks]
+    unknown += [m for m in args.estimator_models if m not in ESTIMATOR_MODELS]
     if unknown:
-        raise SystemExit(f"unknown systems/tasks: {unknown}")
+        raise SystemExit(f"unknown systems/tasks/estimator models{' of the detailed board' * args.detailed}: {unknown}")
     try:
         estimators = resolve_estimators(args.estimators, args.checkpoint, args.allow_other_env)
     except EstimatorError as exc:
         raise SystemExit(f"error: {exc}") from None
     env_kwargs = {"episode_length_s": args.episode_length_s} if args.episode_length_s else {}
-    env_ids = [TASKS[task].env_id(system) for system in args.systems for task in args.tasks]
-    # A checkpoint is trained for one env: each task runs the estimators that apply to it, and
-    # the tasks with the same set run as one sweep (so a cluster is kept busy).
+    columns = args.columns()
+    # A checkpoint is trained for one env: each column runs the estimators that apply to it, and
+    # the columns with the same set and the same extra arguments run as one sweep (so a cluster is kept busy).
     applying = {
-        env_id: {label: f for label, f in estimators.items() if estimator_applies(f, env_id, env_kwargs)}
-        for env_id in env_ids
+        key: {label: f for label, f in estimators.items()
+              if estimator_applies(f, env_id, {**env_kwargs, **extra}) and _on_board(label, env_id, extra)}
+        for key, env_id, extra in columns
     }
-    groups: dict[tuple[str, ...], list[str]] = {}
-    for env_id in env_ids:
-        groups.setdefault(tuple(applying[env_id]), []).append(env_id)
+    groups: dict[tuple, list[tuple[str, str]]] = {}
+    for key, env_id, extra in columns:
+        groups.setdefault((tuple(applying[key]), tuple(sorted(extra.items()))), []).append((key, env_id))
     sweep = args.sweep()
     results: dict[str, EvaluationResult] = {}
-    for labels, ids in groups.items():
+    for (labels, extra), members in groups.items():
         chosen = {label: estimators[label] for label in labels}
-        batches = [[env_id] for env_id in ids] if sweep is None else [ids]  # plain: one task at a time
+        batches = [[m] for m in members] if sweep is None else [members]  # plain: one task at a time
         for batch in batches:
-            results.update(evaluate_tasks(
-                batch, chosen, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size, progress=True,
-                sweep=sweep, **env_kwargs,
-            ))
-    board = {
-        env_id: {name: cell(r, name) for name in estimators if name in r.estimators}
-        for env_id, r in ((env_id, results[env_id]) for env_id in env_ids)
-    }
-    for env_id in env_ids:
+            done = evaluate_tasks(
+                [env_id for _, env_id in batch], chosen, episodes=args.episodes, seed=args.seed,
+                batch_size=args.batch_size, progress=True, sweep=sweep, **env_kwargs, **dict(extra),
+            )
+            results.update({key: done[env_id] for key, env_id in batch})
+    board = {key: {name: cell(results[key], name) for name in estimators if name in results[key].estimators}
+             for key, _, _ in columns}
+    for key, _, _ in columns:
         for name in estimators:
-            if name not in applying[env_id]:
-                board[env_id][name] = None  # no checkpoint for this task
-            elif name not in board[env_id]:
-                board[env_id][name] = FAILED  # a unit of it kept failing
-        board[env_id] = {name: board[env_id][name] for name in estimators}
+            if name not in applying[key]:
+                board[key][name] = None  # no checkpoint for this task, or not run on this model
+            elif name not in board[key]:
+                board[key][name] = FAILED  # a unit of it kept failing
+        board[key] = {name: board[key][name] for name in estimators}
     failures = {unit: error for r in results.values() for unit, error in r.failures.items()}
     return board, failures
+
+
+def _on_board(label: str, env_id: str, extra: dict) -> bool:
+    """Whether an estimator runs in a column: the particle filter only on small estimator models."""
+    if label != "pf" or "estimator_model" not in extra:
+        return True
+    import gymnasium as gym
+
+    env = gym.make(env_id, episode_length_s=0.1, **extra)
+    return env.unwrapped.model.n_states <= PF_MAX_STATES
 
 
 def to_markdown(board: dict[str, dict[str, dict[str, float] | None]], args: Args, command: str) -> str:
@@ -206,7 +252,7 @@ def to_markdown(board: dict[str, dict[str, dict[str, float] | None]], args: Args
     tasks = list(board)
     estimators = list(dict.fromkeys(name for row in board.values() for name in row))
     lines = [
-        "# psdse-gym leaderboard",
+        "# psdse-gym detailed-dynamics leaderboard" if args.detailed else "# psdse-gym leaderboard",
         "",
         (
             f"Made by `{command}` at commit `{meta['git_commit']}` (psdse-gym {meta['psdse_gym_version']}, "
@@ -223,9 +269,10 @@ def to_markdown(board: dict[str, dict[str, dict[str, float] | None]], args: Args
         "",
         f"![δ and Δω RMSE of every estimator on every task, 95 % intervals as bars]({PLOT_NAME})",
     ]
-    header = "| estimator | " + " | ".join(t.split("/")[-1].removesuffix("-v1") for t in tasks) + " |"
+    header = "| estimator | " + " | ".join(t.split("/")[-1].replace("-v1", "") for t in tasks) + " |"
     scored = {t: {e: c for e, c in board[t].items() if isinstance(c, dict)} for t in tasks}
-    best = {t: min(scored[t], key=lambda e: scored[t][e]["delta_rmse_deg"]) if scored[t] else None for t in tasks}
+    finite = {t: [e for e, c in scored[t].items() if c["delta_rmse_deg"] == c["delta_rmse_deg"]] for t in tasks}
+    best = {t: min(finite[t], key=lambda e: scored[t][e]["delta_rmse_deg"]) if finite[t] else None for t in tasks}
     for number, (title, fmt) in enumerate(TABLES):
         lines += ["", f"## {title}", "", header, "|---|" + "---|" * len(tasks)]
         for est in estimators:
@@ -236,7 +283,14 @@ def to_markdown(board: dict[str, dict[str, dict[str, float] | None]], args: Args
                 cells.append(f"**{text}**" if number == 0 and est == best[t] else text)
             lines.append(f"| {est} | " + " | ".join(cells) + " |")
     lines += ["", "Tasks:", ""]
-    lines += [f"- **{name}**: {task.stresses}" for name, task in TASKS.items()]
+    lines += [f"- **{name}**: {TASKS[name].stresses}" for name in args.tasks]
+    if args.detailed:
+        lines += [
+            "", "Estimator models (the column's `[...]`; `psdse_gym.detailed_model`): **exact** the plant's own "
+            "models; **two-axis** fourth-order machines with x'_q = x'_d and the plant's controls; **classical** "
+            "GENCLS machines, no controls (its angle is E''s, not the rotor's: δ is not scored, `nan`). "
+            f"A dash: the particle filter runs on estimator models of at most {PF_MAX_STATES} states.",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -307,7 +361,7 @@ def plot_board(board: dict[str, dict[str, dict[str, float] | str | None]]):
         ax.grid(alpha=0.3, which="both", lw=0.4)
         for boundary in np.arange(len(tasks) - 1) + 0.5:
             ax.axvline(boundary, color="0.85", lw=0.5)
-    axes[-1].set_xticks(range(len(tasks)), [t.split("/")[-1].removesuffix("-v1") for t in tasks], rotation=45,
+    axes[-1].set_xticks(range(len(tasks)), [t.split("/")[-1].replace("-v1", "") for t in tasks], rotation=45,
                         ha="right", fontsize=7)
     axes[-1].set_xlim(-0.5, len(tasks) - 0.5)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=7, frameon=False,

@@ -132,7 +132,7 @@ def _machine_row(record: dict, path: Path, line: int) -> dict[str, float]:
 
 # Machine models whose records carry H and D (and X'_d) for the classical summary of a unit:
 # positions in `DyrRecord.values` of (H, D, X'_d); GENCLS's X'_d is the generator's ZSORCE.
-_CLASSICAL_FIELDS = {
+CLASSICAL_FIELDS = {
     "GENCLS": (0, 1, None),
     "GENROU": (4, 5, 8),
     "GENSAL": (3, 4, 7),
@@ -157,7 +157,7 @@ def classical_machines(case: Case, records: tuple[DyrRecord, ...]) -> Machines:
     h, xd, d = m.h_s.copy(), m.xd_prime_pu.copy(), m.d_pu.copy()
     seen: dict[int, DyrRecord] = {}
     for record in records:
-        if record.model not in _CLASSICAL_FIELDS:
+        if record.model not in CLASSICAL_FIELDS:
             continue
         row = case.generator_row(record.bus, record.unit_id)
         if row in seen:
@@ -166,7 +166,7 @@ def classical_machines(case: Case, records: tuple[DyrRecord, ...]) -> Machines:
                 f"({record.model}; the first is {seen[row].model} at {seen[row].source})"
             )
         seen[row] = record
-        i_h, i_d, i_xd = _CLASSICAL_FIELDS[record.model]
+        i_h, i_d, i_xd = CLASSICAL_FIELDS[record.model]
         needed = max(i for i in (i_h, i_d, i_xd) if i is not None) + 1
         if len(record.values) < needed:
             raise CaseError(

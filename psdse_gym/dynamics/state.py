@@ -57,13 +57,17 @@ def wrap_angle(angle_rad: NDArray) -> NDArray:
     return np.pi - np.mod(np.pi - angle_rad, 2 * np.pi)
 
 
-def state_error(estimate: NDArray, truth: NDArray) -> NDArray[np.float64]:
-    """``estimate - truth`` of states ``(..., 2n)``, rotor-angle entries wrapped to (-pi, pi].
+def state_error(
+    estimate: NDArray, truth: NDArray, angle_index: NDArray[np.int64] | slice | None = None
+) -> NDArray[np.float64]:
+    """``estimate - truth`` of states ``(..., N)``, rotor-angle entries wrapped to (-pi, pi].
 
     The one definition of a state error: the reward, the metrics and the filters' residuals
     all use it, so an angle estimate off by a whole turn is never counted as wrong.
+    ``angle_index`` gives the angle entries of another layout (a detailed model's
+    ``StateLayout.angle_index``); by default the state is the classical ``[delta (n), omega (n)]``.
     """
     err = np.array(estimate, dtype=float) - truth
-    n = n_machines_of(err)
-    err[..., angle_slice(n)] = wrap_angle(err[..., angle_slice(n)])
+    angles = angle_slice(n_machines_of(err)) if angle_index is None else angle_index
+    err[..., angles] = wrap_angle(err[..., angles])
     return err

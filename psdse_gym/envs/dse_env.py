@@ -11,12 +11,13 @@ from numpy.typing import NDArray
 
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.envs.config import EnvConfig
-from psdse_gym.envs.engine import ACTION_BOUND, Z_BOUND, EpisodeEngine
+from psdse_gym.envs.engine import EpisodeEngine
+from psdse_gym.envs.report_engine import ACTION_BOUND, Z_BOUND, ReportEngine
 from psdse_gym.errors import ConfigError
 from psdse_gym.validation import describe, real
 
 
-def observation_space_of(engine: EpisodeEngine) -> spaces.Dict:
+def observation_space_of(engine: ReportEngine) -> spaces.Dict:
     """The observation space of one episode slot."""
     cfg = engine.config
     return spaces.Dict(
@@ -29,9 +30,9 @@ def observation_space_of(engine: EpisodeEngine) -> spaces.Dict:
     )
 
 
-def action_space_of(engine: EpisodeEngine) -> spaces.Box:
-    """The action space of one episode slot: [delta (rad), omega (rad/s)]."""
-    return spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape=(2 * engine.n_machines,), dtype=np.float64)
+def action_space_of(engine: ReportEngine) -> spaces.Box:
+    """The action space of one episode slot: the engine's scored state (classical: [delta (rad), omega (rad/s)])."""
+    return spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape=(engine.n_states,), dtype=np.float64)
 
 
 def reset_options(options: dict | None, batch: int) -> tuple[list, list]:
@@ -186,6 +187,9 @@ class DSEEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    #: What builds the validated arguments and the episodes (a subclass brings another truth).
+    config_class: type[EnvConfig] = EnvConfig
+    engine_class: type[ReportEngine] = EpisodeEngine
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -193,8 +197,8 @@ class DSEEnv(gym.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {describe(render_mode)}"
             )
         self.render_mode = render_mode
-        self.config = EnvConfig.build(**kwargs)
-        self.engine = EpisodeEngine(self.config, batch_size=1)
+        self.config = self.config_class.build(**kwargs)
+        self.engine = self.engine_class(self.config, batch_size=1)
         self.observation_space = observation_space_of(self.engine)
         self.action_space = action_space_of(self.engine)
         self._rows = np.array([0])

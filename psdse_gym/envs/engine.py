@@ -36,12 +36,13 @@ from psdse_gym.dynamics.integrators import RK4Integrator
 from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
 from psdse_gym.dynamics.stability import check_operating_point
 from psdse_gym.dynamics.stages import StageSchedule
-from psdse_gym.dynamics.state import angle_slice, state_error
+from psdse_gym.dynamics.state import angle_slice
 from psdse_gym.dynamics.system import SwingSystem, pad_stages, prepare_scenario, stack_systems
 from psdse_gym.envs.candidates import empty_candidate_model, fill_candidates, sampler_candidates
 from psdse_gym.envs.config import EnvConfig
+from psdse_gym.envs.report_engine import Z_BOUND, ReportEngine
 from psdse_gym.envs.sampler import FixedScenario
-from psdse_gym.errors import ActionError, PowerFlowError, ScenarioError, SimulationError
+from psdse_gym.errors import PowerFlowError, ScenarioError, SimulationError
 from psdse_gym.grid.powerflow import PowerFlowResult, solve_power_flow
 from psdse_gym.measurements.layout import build_layout
 from psdse_gym.measurements.matrices import measurement_matrices
@@ -51,15 +52,8 @@ from psdse_gym.model import SystemModel
 
 logger = logging.getLogger(__name__)
 
-#: Bound of every entry of the observed measurement vector (values are clipped to it; with
-#: per-unit quantities and angles in rad it is never reached in practice).
-Z_BOUND = 1e6
-#: Bound of every entry of the action space (rad, rad/s).
-ACTION_BOUND = 1e3
 #: Redraws allowed per slot before a reset gives up on finding a stable episode.
 MAX_DRAWS = 200
-#: Keys of a step's info while the episode runs (nothing here depends on the truth).
-STEP_INFO_KEYS = ("t_s", "report", "stage")
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +68,7 @@ class _Draw:
     power_noise_pu: NDArray[np.float64]
 
 
-class EpisodeEngine:
+class EpisodeEngine(ReportEngine):
     """B episode slots stepped together (see the module docstring)."""
 
     def __init__(self, config: EnvConfig, batch_size: int):
@@ -83,6 +77,10 @@ class EpisodeEngine:
         case = config.case
         self.layout = build_layout(case, config.pmu)
         self.n_machines = case.n_machines
+        self.n_states = 2 * self.n_machines
+        self.angle_index = np.arange(self.n_machines)
+        self.scored_index = np.arange(self.n_states)
+        self.reward_scale_per_state = np.repeat(np.asarray(config.reward_scale, dtype=float), self.n_machines)
         self.n_channels = self.layout.n_channels
         self.n_reports = config.n_reports
         # k / rate, not k * (1 / rate): the product can land one ulp above the episode length
@@ -291,112 +289,18 @@ class EpisodeEngine:
             self.scenarios[row] = draw.scenario
             self.load_scales[row] = draw.load_scale
 
-    # ---------------------------------------------------------------- stepping
-    def observation(self, rows: NDArray[np.int64] | slice = slice(None)) -> dict[str, NDArray]:
-        """Observations of the current report of ``rows``, each with a leading batch axis.
-
-        The model is shown the stage each observation telemeters, before anyone can read it.
-        """
-        idx = np.arange(self.batch_size)[rows]
-        k = self.k[idx]
-        stage = self.stage[idx, k]
-        self.model.reveal_stages(idx, stage, self._model_stages)
-        dtype = self.config.dtype
-        return {
-            "z": self.z_obs[idx, k].astype(dtype),
-            "mask": self.mask[idx, k].copy(),
-            "stage": stage.copy(),
-            "t_s": self.t_s[k][:, None].astype(dtype),
-        }
-
-    def check_actions(self, actions: NDArray, rows: NDArray[np.int64], finite: bool = True) -> NDArray[np.float64]:
-        """Validate actions ``(len(rows), 2n)`` (and that they are finite); `ActionError` names the problem.
-
-        A non-finite entry is refused with the episode slot (``rows``' entry) and the state it
-        estimates; finite entries outside the Box are left to `score`, which clips them.
-        """
-        try:
-            a = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ActionError(f"action must be numeric, got {type(actions).__name__}") from None
-        expected = (len(rows), 2 * self.n_machines)
-        if a.shape != expected:
-            if a.shape == expected[1:] and len(rows) == 1:
-                a = a[None]
-            else:
-                raise ActionError(
-                    f"action has shape {a.shape}; expected {expected[1:] if len(rows) == 1 else expected} "
-                    f"= [delta (rad), omega (rad/s)] of {self.n_machines} machines"
-                )
-        bad = ~np.isfinite(a)
-        if finite and bad.any():
-            i, j = (int(v) for v in np.argwhere(bad)[0])
-            n = self.n_machines
-            state = f"delta of machine {j + 1} (rad)" if j < n else f"omega of machine {j - n + 1} (rad/s)"
-            episode = f"of env {int(np.asarray(rows)[i])} " if self.batch_size > 1 else ""
-            raise ActionError(
-                f"action {episode}has a non-finite entry ({a[i, j]}) at index {j}, the {state}; "
-                f"an action must be finite (within +-{ACTION_BOUND:g})"
-            )
-        return a
-
-    def score(self, actions: NDArray[np.float64], rows: NDArray[np.int64]) -> tuple[NDArray, dict[str, NDArray]]:
-        """Rewards and step info of ``actions`` for the current reports of ``rows`` (does not advance).
-
-        The errors are kept for the episode's end (`episode_info`); the info holds only
-        `STEP_INFO_KEYS` (plus ``true_state`` with ``reveal_truth``). Entries of the actions
-        beyond ``+-ACTION_BOUND`` are clipped to it before scoring (rewards and errors are those
-        of the clipped action).
-        """
-        k = self.k[rows]
-        truth = self.x_true[rows, k]
-        # Gymnasium's ClipAction semantics: an entry beyond the Box is scored as the bound, so a
-        # diverging estimate gets a finite (bounded) reward and error, not an overflow to -inf.
-        err = state_error(np.clip(actions, -ACTION_BOUND, ACTION_BOUND), truth)
-        self.errors[rows, k] = err
+    # ---------------------------------------------------------------- the state
+    def state_label(self, j: int) -> str:
         n = self.n_machines
-        scale = np.repeat(np.asarray(self.config.reward_scale, dtype=float), n)
-        reward = -np.mean((err / scale) ** 2, axis=1)
-        info = {"t_s": self.t_s[k], "report": k.copy(), "stage": self.stage[rows, k].copy()}
-        if self.config.reveal_truth:
-            info["true_state"] = truth.copy()
-        return reward, info
+        return f"delta of machine {j + 1} (rad)" if j < n else f"omega of machine {j - n + 1} (rad/s)"
 
-    def advance(self, rows: NDArray[np.int64]) -> NDArray[np.bool_]:
-        """Move ``rows`` to their next report; returns which reached the end (truncation)."""
-        self.k[rows] += 1
-        return self.k[rows] >= self.n_reports
+    @property
+    def action_description(self) -> str:
+        return f"[delta (rad), omega (rad/s)] of {self.n_machines} machines"
 
-    def episode_info(self, rows: NDArray[np.int64]) -> dict[str, object]:
-        """The truth of the episodes in ``rows`` that just ended (each key with a leading row axis).
-
-        ``true_states (T, 2n)`` and ``errors (T, 2n)`` (action minus truth, angles wrapped) of
-        the T scored reports, their ``phases (T,)`` (indices into
-        `psdse_gym.dynamics.stages.PHASES`) and true network ``stages (T,)``, and the
-        ``scenario`` (a list).
-        """
-        rows = np.asarray(rows)
-        t = self.n_reports
-        return {
-            "true_states": self.x_true[rows, :t].copy(),
-            "errors": self.errors[rows].copy(),
-            "phases": self.phase[rows, :t].copy(),
-            "true_stages": self.true_stage[rows, :t].copy(),
-            "scenario": [self.scenarios[r] for r in rows],
-        }
-
-    def reset_info(self, rows: Sequence[int]) -> dict[str, object]:
-        """What the agent may know at reset: the prior and the operating point.
-
-        The scenario is not in it (it would tell the fault and its clearing in advance); it
-        comes with the truth at the episode's end.
-        """
-        rows = np.asarray(rows)
-        return {
-            "prior_mean": self.model.prior_mean[rows].copy(),
-            "prior_cov": self.model.prior_cov[rows].copy(),
-            "load_scale": self.load_scales[rows].copy(),
-        }
+    def to_angle_speed(self, errors: NDArray) -> NDArray:
+        """Errors ``(..., 2n)`` as rotor angles (rad) and speeds (rad/s): the state itself."""
+        return errors
 
 
 def _measure_episode(

@@ -40,11 +40,13 @@ import gymnasium as gym
 from gymnasium.envs.registration import register, registry
 
 from psdse_gym.dynamics.events import Scenario
-from psdse_gym.envs.tasks import SYSTEMS, TASKS
+from psdse_gym.envs.tasks import DETAILED_SYSTEMS, DETAILED_TASK_NAMES, SYSTEMS, TASKS, detailed_task_kwargs
 from psdse_gym.measurements.config import PMUConfig
 
 ENTRY_POINT = "psdse_gym.envs.dse_env:DSEEnv"
 VECTOR_ENTRY_POINT = "psdse_gym.envs.vector_env:DSEVectorEnv"
+DETAILED_ENTRY_POINT = "psdse_gym.envs.detailed.env:DetailedDSEEnv"
+DETAILED_VECTOR_ENTRY_POINT = "psdse_gym.envs.detailed.env:DetailedDSEVectorEnv"
 
 ENV_IDS: dict[str, dict] = {
     "psdse_gym/WSCC9-v1": {"case": "wscc9"},
@@ -66,12 +68,24 @@ TASK_IDS: dict[str, dict] = {
     task.env_id(system): {"case": case, **task.kwargs} for system, case in SYSTEMS.items() for task in TASKS.values()
 }
 
+#: The detailed-dynamics tasks (`DetailedDSEEnv`), ``psdse_gym/<System>-<Task>-v1`` for `DETAILED_SYSTEMS`.
+DETAILED_TASK_IDS: dict[str, dict] = {
+    TASKS[name].env_id(system): {"case": case, **detailed_task_kwargs(TASKS[name])}
+    for system, case in DETAILED_SYSTEMS.items()
+    for name in DETAILED_TASK_NAMES
+}
+
 
 def register_envs() -> None:
-    """Register every id in `ENV_IDS` and `TASK_IDS` (idempotent)."""
-    for env_id, kwargs in {**ENV_IDS, **TASK_IDS}.items():
+    """Register every id in `ENV_IDS`, `TASK_IDS` and `DETAILED_TASK_IDS` (idempotent)."""
+    entries = {
+        **{env_id: (kwargs, ENTRY_POINT, VECTOR_ENTRY_POINT) for env_id, kwargs in {**ENV_IDS, **TASK_IDS}.items()},
+        **{env_id: (kwargs, DETAILED_ENTRY_POINT, DETAILED_VECTOR_ENTRY_POINT)
+           for env_id, kwargs in DETAILED_TASK_IDS.items()},
+    }
+    for env_id, (kwargs, entry, vector_entry) in entries.items():
         if env_id not in registry:
-            register(id=env_id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT, kwargs=dict(kwargs))
+            register(id=env_id, entry_point=entry, vector_entry_point=vector_entry, kwargs=dict(kwargs))
 
 
 # ---------------------------------------------------------------------- env identity

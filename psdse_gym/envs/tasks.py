@@ -40,6 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from psdse_gym.envs.detailed.config import nominal_sampler
 from psdse_gym.envs.sampler import ModelError, ScenarioSampler
 from psdse_gym.measurements.config import PMUConfig
 
@@ -99,6 +100,25 @@ TASKS: dict[str, Task] = {
 }
 
 
+#: Detailed-dynamics systems (PSS/E machines, exciters, governors): id prefix -> case name.
+DETAILED_SYSTEMS = {"Kundur": "kundur", "NewEngland39Detailed": "ieee39_detailed"}
+
+#: The tasks the detailed envs offer (ModelError and UnknownSwitching need a perturbed plant and
+#: candidate networks there, which they do not have yet).
+DETAILED_TASK_NAMES = ("Clean", "LowRate", "Sparse", "Dropout", "BadData", "HeavyTail")
+
+
+def detailed_task_kwargs(task: Task) -> dict[str, Any]:
+    """A task's kwargs on the detailed envs: its sampler at the case's own loading."""
+    kwargs = dict(task.kwargs)
+    kwargs["sampler"] = nominal_sampler(kwargs.get("sampler"))
+    return kwargs
+
+
 def task_ids(systems: tuple[str, ...] = tuple(SYSTEMS)) -> list[str]:
-    """Every task id of ``systems``, system by system."""
-    return [task.env_id(system) for system in systems for task in TASKS.values()]
+    """Every task id of ``systems``, system by system (a detailed system's: `DETAILED_TASK_NAMES`)."""
+    return [
+        TASKS[name].env_id(system)
+        for system in systems
+        for name in (DETAILED_TASK_NAMES if system in DETAILED_SYSTEMS else TASKS)
+    ]

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from psdse_gym.envs.config import EnvConfig
 from psdse_gym.envs.dse_env import action_space_of, observation_space_of, reset_options
 from psdse_gym.envs.engine import EpisodeEngine
+from psdse_gym.envs.report_engine import ReportEngine
 from psdse_gym.errors import ConfigError
 from psdse_gym.validation import describe, integer
 
@@ -28,23 +29,27 @@ class DSEVectorEnv(VectorEnv):
     """Batched `DSEEnv` (same arguments, plus ``num_envs``); see `DSEEnv` for the spaces."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    #: What builds the validated arguments and the episodes (a subclass brings another truth).
+    config_class: type[EnvConfig] = EnvConfig
+    engine_class: type[ReportEngine] = EpisodeEngine
 
     def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs: Any):
         num_envs = integer("num_envs", num_envs, ConfigError, low=1)
         if render_mode is not None:
             raise ConfigError(
-                f"DSEVectorEnv does not render (render_mode={render_mode!r}); use DSEEnv(render_mode='rgb_array')"
+                f"{type(self).__name__} does not render (render_mode={render_mode!r}); use a scalar env "
+                "(DSEEnv(render_mode='rgb_array'))"
             )
         # gym.make_vec passes a TimeLimit-style max_episode_steps; it shortens the episode here.
         max_steps = kwargs.pop("max_episode_steps", None)
         self.num_envs = num_envs
         self.render_mode = None
-        self.config = EnvConfig.build(**kwargs)
+        self.config = self.config_class.build(**kwargs)
         if max_steps is not None:
             max_steps = integer("max_episode_steps", max_steps, ConfigError, low=1)
             reports = min(self.config.n_reports, max_steps)
             self.config = dataclasses.replace(self.config, episode_length_s=reports / self.config.pmu.rate_hz)
-        self.engine = EpisodeEngine(self.config, batch_size=self.num_envs)
+        self.engine = self.engine_class(self.config, batch_size=self.num_envs)
         self.single_observation_space = observation_space_of(self.engine)
         self.single_action_space = action_space_of(self.engine)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

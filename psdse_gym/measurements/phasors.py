@@ -1,4 +1,4 @@
-"""The measurement function h and its Jacobian: PMU quantities from the rotor angles.
+"""The measurement function h and its Jacobian: PMU quantities from the machines' source phasors.
 
 Every measured phasor is linear in the internal EMFs, ``u = A E'`` with
 ``E'_j = |E'_j| exp(j delta_j)``, for a stage-dependent matrix A:
@@ -60,7 +60,7 @@ class MeasurementMatrices:
 def measure(
     delta_rad: NDArray, e_mag_pu: NDArray, mats: MeasurementMatrices, kinds: tuple[str, ...]
 ) -> NDArray[np.float64]:
-    """Noise-free measurement vector, ``(..., m)``, blocks in the order of ``kinds``.
+    """Noise-free measurement vector of the classical machines, ``(..., m)``, blocks in the order of ``kinds``.
 
     Parameters
     ----------
@@ -73,7 +73,17 @@ def measure(
     kinds
         Channel kinds present (a sub-sequence of `CHANNEL_KINDS`).
     """
-    e = internal_emf(delta_rad, e_mag_pu)
+    return measure_sources(internal_emf(delta_rad, e_mag_pu), mats, kinds)
+
+
+def measure_sources(
+    e: NDArray[np.complex128], mats: MeasurementMatrices, kinds: tuple[str, ...]
+) -> NDArray[np.float64]:
+    """Noise-free measurement vector ``(..., m)`` of the machines' source phasors ``e (..., n)``.
+
+    ``e`` is whatever the matrices map to the network's phasors: E' of the classical machines,
+    a detailed machine's Norton source (`psdse_gym.dynamics.detailed.measurement`).
+    """
     parts = []
     if "p_gen" in kinds or "q_gen" in kinds:
         s_term = apply_to_states(mats.v_term, e) * np.conj(apply_to_states(mats.y_term, e))
@@ -94,13 +104,25 @@ def measure(
 def measure_jacobian(
     delta_rad: NDArray, e_mag_pu: NDArray, mats: MeasurementMatrices, kinds: tuple[str, ...]
 ) -> NDArray[np.float64]:
-    """dh/d delta, ``(..., m, n)`` (the speed columns of dh/dx are zero)."""
+    """dh/d delta of the classical machines, ``(..., m, n)`` (the speed columns of dh/dx are zero)."""
     e = internal_emf(delta_rad, e_mag_pu)
-    je = 1j * e[..., None, :]  # d E'_j / d delta_j, as a row
+    je = 1j * e[..., None, :]  # d E'_j / d delta_j, as a row: every matrix times it is A D (D diagonal)
+    return _phasor_jacobian(e, lambda a: a * je, mats, kinds)
+
+
+def measure_sources_jacobian(
+    e: NDArray[np.complex128], de: NDArray[np.complex128], mats: MeasurementMatrices, kinds: tuple[str, ...]
+) -> NDArray[np.float64]:
+    """dh/dx ``(..., m, N)`` of `measure_sources` given the sources' derivatives ``de = dE/dx (..., n, N)``."""
+    return _phasor_jacobian(e, lambda a: a @ de, mats, kinds)
+
+
+def _phasor_jacobian(e: NDArray, times_de, mats: MeasurementMatrices, kinds: tuple[str, ...]) -> NDArray[np.float64]:
+    """The chain rule of the module docstring: ``times_de(A)`` is ``A dE/dx`` for a matrix A of ``mats``."""
     parts = []
     if "p_gen" in kinds or "q_gen" in kinds:
         v_t, i_g = apply_to_states(mats.v_term, e), apply_to_states(mats.y_term, e)
-        ds = (mats.v_term * je) * np.conj(i_g)[..., None] + v_t[..., None] * np.conj(mats.y_term * je)
+        ds = times_de(mats.v_term) * np.conj(i_g)[..., None] + v_t[..., None] * np.conj(times_de(mats.y_term))
         if "p_gen" in kinds:
             parts.append(ds.real)
         if "q_gen" in kinds:
@@ -108,7 +130,7 @@ def measure_jacobian(
     for mag, ang, a in (("vm", "va", mats.v_pmu), ("i_mag", "i_ang", mats.i_branch)):
         if mag in kinds or ang in kinds:
             u = apply_to_states(a, e)[..., None]
-            du = a * je
+            du = times_de(a)
             size = np.abs(u)
             live = size > ZERO_PHASOR_PU
             safe_u = np.where(live, u, 1.0)

@@ -15,7 +15,7 @@ from psdse_gym.dynamics import Scenario
 from psdse_gym.dynamics.stages import PHASES
 from psdse_gym.dynamics.state import state_error
 from psdse_gym.envs import DSEEnv, ModelError
-from psdse_gym.envs.engine import STEP_INFO_KEYS
+from psdse_gym.envs.report_engine import STEP_INFO_KEYS
 from psdse_gym.errors import ActionError, ConfigError, MeasurementError, PsdseError
 from psdse_gym.measurements import CHANNEL_KINDS
 

@@ -18,7 +18,7 @@ import psdse_gym  # noqa: F401  (registers the ids)
 from baselines import EKF
 from psdse_gym.dynamics import Scenario
 from psdse_gym.envs import EstimatorView
-from psdse_gym.envs.engine import STEP_INFO_KEYS
+from psdse_gym.envs.report_engine import STEP_INFO_KEYS
 from psdse_gym.errors import StageNotRevealedError
 from psdse_gym.metrics import angle_and_speed_rmse
 from psdse_harness.evaluate import EvaluationError, evaluate
@@ -64,7 +64,9 @@ def _run(env_id: str, agent: str, **kwargs) -> np.ndarray:
     return np.asarray(info["errors"])
 
 
-@pytest.mark.parametrize("env_id", ["psdse_gym/WSCC9-Paper-v1", "psdse_gym/WSCC9-UnknownSwitching-v1"])
+@pytest.mark.parametrize(
+    "env_id", ["psdse_gym/WSCC9-Paper-v1", "psdse_gym/WSCC9-UnknownSwitching-v1", "psdse_gym/Kundur-Clean-v1"]
+)
 def test_a_leak_agent_scores_as_a_blind_predictor(env_id):
     blind, leak = _run(env_id, "blind"), _run(env_id, "leak")
     np.testing.assert_array_equal(leak, blind)
@@ -76,9 +78,11 @@ def test_the_blind_predictor_is_a_poor_score():
     assert angle_and_speed_rmse(blind)[0] > BLIND_OVER_EKF * angle_and_speed_rmse(ekf)[0]
 
 
-def test_the_leak_agent_would_catch_a_leak():
-    leak = _run("psdse_gym/WSCC9-Paper-v1", "leak", reveal_truth=True)
-    assert angle_and_speed_rmse(leak[1:])[0] < LEAKED_DELTA_RAD
+@pytest.mark.parametrize("env_id", ["psdse_gym/WSCC9-Paper-v1", "psdse_gym/Kundur-Clean-v1"])
+def test_the_leak_agent_would_catch_a_leak(env_id):
+    leak = _run(env_id, "leak", reveal_truth=True)
+    angles = gym.make(env_id, episode_length_s=0.1).unwrapped.engine.angle_index
+    assert np.sqrt(np.mean(leak[1:, angles] ** 2)) < LEAKED_DELTA_RAD
 
 
 def test_step_info_keys_while_an_episode_runs():

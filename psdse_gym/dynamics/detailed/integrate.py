@@ -48,6 +48,9 @@ class DetailedIntegrator(EventGridIntegrator):
     def __init__(self, system: DetailedSystem, dt_s: float, x: NDArray | None = None, t_s: float = 0.0):
         super().__init__(system, dt_s, x, t_s)
         self._factors = system.network.stage_factors(self._stage)
+        #: ``(B, n)`` added to the machines' mechanical power (internal order, machine base) until
+        #: changed: the truth's prime-mover disturbance, held over each report by the env.
+        self.p_mech_offset_pu: NDArray | None = None
 
     def _switch_stages(self, changed: NDArray[np.int64], stage: NDArray[np.int64]) -> None:
         new = self.system.network.take(changed).stage_factors(stage[changed])
@@ -57,12 +60,24 @@ class DetailedIntegrator(EventGridIntegrator):
     def _advance(self, x: NDArray, h, rows: NDArray[np.int64] | None, stage: NDArray[np.int64] | None) -> NDArray:
         sys = self.system
         factors = self._factors if rows is None else sys.network.take(rows).stage_factors(stage)
-        x_new = rk4(lambda z: sys.derivative(z, factors), x, h)
-        return sys.project(x_new, factors) if sys.projects else x_new
+        offset = self.p_mech_offset_pu
+        return rk4_step(sys, x, h, factors, offset if offset is None or rows is None else offset[rows])
 
     def step(self, n_steps: int = 1) -> NDArray[np.float64]:
         """Advance ``n_steps`` grid steps; return the new state ``(B, N)``."""
         return self._steps(n_steps, self._advance)
+
+
+def rk4_step(
+    system: DetailedSystem, x: NDArray, h_s, factors: tuple[NDArray, NDArray], p_mech_offset_pu: NDArray | None = None
+) -> NDArray:
+    """One RK4 step of ``h_s`` from ``x (B, N)`` with stage ``factors``, limited states projected after it.
+
+    The one step of the truth (`DetailedIntegrator`) and of an estimator's model
+    (`psdse_gym.detailed_model.DetailedSystemModel`); ``x`` may be complex (a complex step).
+    """
+    x_new = rk4(lambda z: system.derivative(z, factors, p_mech_offset_pu), x, h_s)
+    return system.project(x_new, factors) if system.projects else x_new
 
 
 #: `run_rk4` integrates larger batches this many episodes at a time: the per-call overhead is

@@ -73,6 +73,10 @@ logger = logging.getLogger(__name__)
 #: `build_detailed_system` warns when some |dx/dt| at the initial state exceeds this (per s).
 INIT_RESIDUAL_WARN = 1e-8
 
+#: The kinds of state (`StateLayout.kinds`): every machine model's first two states are its rotor
+#: angle and speed, its others ``"machine"``; a control's states are of its kind.
+STATE_KINDS = ("angle", "speed", "machine", "stabilizer", "exciter", "governor")
+
 
 @dataclass(frozen=True, eq=False)
 class Block:
@@ -151,12 +155,16 @@ class StateLayout:
         ``(N,)`` generator row (case order) each state belongs to.
     angle_index, speed_index
         Index of each in-service machine's rotor angle / speed, ``(n,)`` in generator order.
+    kinds
+        ``(N,)`` the kind of each state, one of `STATE_KINDS`: ``"angle"``, ``"speed"``, ``"machine"``
+        (a machine's other states: EMFs and fluxes), ``"stabilizer"``, ``"exciter"``, ``"governor"``.
     """
 
     names: tuple[str, ...]
     owner: NDArray[np.int64]
     angle_index: NDArray[np.int64]
     speed_index: NDArray[np.int64]
+    kinds: tuple[str, ...]
 
     @property
     def size(self) -> int:
@@ -172,6 +180,12 @@ class StateLayout:
     def machine_states(self, generator_row: int) -> NDArray[np.int64]:
         """Indices of the states of one generator (its machine and its controls)."""
         return np.flatnonzero(self.owner == generator_row)
+
+    def shared_keys(self) -> tuple[str, ...]:
+        """``"<kind>|<bus>:<id>.<state>"`` per state: the name without the model, what two models of
+        one unit share (a GENROU's and a TWOAXIS's ``e_q1_pu``; the same exciter's states), with the
+        kind (an exciter's and a governor's lead-lag states are both ``x_ll_pu``)."""
+        return tuple(f"{kind}|{name.split('@', 1)[1]}" for kind, name in zip(self.kinds, self.names))
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,11 +233,14 @@ class DetailedSystem:
     phase: NDArray[np.int64]
     omega_s_rad_s: float
     _alpha_machine: tuple[NDArray, NDArray] = field(init=False, repr=False)
+    _generator_order: NDArray[np.int64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # alpha / (MBASE / S_base): machine-base current per volt of E - V, real and imaginary parts.
         a = self.network.alpha / self.mbase_ratio
         object.__setattr__(self, "_alpha_machine", (a.real.copy(), a.imag.copy()))
+        # Internal machine of each generator-order position.
+        object.__setattr__(self, "_generator_order", np.argsort(self.machine_order))
 
     @property
     def batch_size(self) -> int:
@@ -269,15 +286,12 @@ class DetailedSystem:
         )
 
     # ------------------------------------------------------------------ physics
-    def signals(self, x: NDArray, factors: tuple[NDArray, NDArray]) -> dict[str, NDArray]:
-        """Every shared signal per internal machine, ``(B, n)`` each, at states ``x (B, N)``.
-
-        ``factors`` are the episodes' stage factors (`PortNetwork.stage_factors`). Holds the
-        machine-frame signals too, and ``v_re_pu``, ``v_im_pu`` (terminal voltage, network frame).
-        """
-        machines = [b for b in self.blocks if b.kind == "machine"]
+    def _sources(self, x: NDArray) -> tuple[NDArray, ...]:
+        """``(e_re, e_im, sin delta, cos delta, omega)`` per internal machine, ``(B, n)`` each."""
         e_d, e_q, delta, omega = [], [], [], []
-        for block in machines:
+        for block in self.blocks:
+            if block.kind != "machine":
+                continue
             xb = block.states(x)
             ed, eq = block.model.source_dq(block.params, xb, block.refs)
             e_d.append(ed)
@@ -287,7 +301,28 @@ class DetailedSystem:
         e_d, e_q = np.concatenate(e_d, axis=1), np.concatenate(e_q, axis=1)
         delta, omega = np.concatenate(delta, axis=1), np.concatenate(omega, axis=1)
         s, c = np.sin(delta), np.cos(delta)
-        e_re, e_im = e_d * s + e_q * c, e_q * s - e_d * c
+        return e_d * s + e_q * c, e_q * s - e_d * c, s, c, omega
+
+    def source_phasors(self, x: NDArray) -> tuple[NDArray, NDArray]:
+        """Real and imaginary parts of each machine's source ``E = (e_d + j e_q) exp(j (delta - pi/2))``
+        in the network frame (system base voltage), ``(B, n)`` each, in generator order.
+
+        What the network sees of the machines: the terminal voltages and every bus voltage are
+        linear in E (with constant-impedance loads and no saliency), so the measurement
+        function reads it (`psdse_gym.dynamics.detailed.measurement`). Two real arrays, not one
+        complex one, so that a complex-step derivative passes through.
+        """
+        e_re, e_im, *_ = self._sources(x)
+        order = self._generator_order
+        return e_re[:, order], e_im[:, order]
+
+    def signals(self, x: NDArray, factors: tuple[NDArray, NDArray]) -> dict[str, NDArray]:
+        """Every shared signal per internal machine, ``(B, n)`` each, at states ``x (B, N)``.
+
+        ``factors`` are the episodes' stage factors (`PortNetwork.stage_factors`). Holds the
+        machine-frame signals too, and ``v_re_pu``, ``v_im_pu`` (terminal voltage, network frame).
+        """
+        e_re, e_im, s, c, omega = self._sources(x)
         net = self.network
         if net.linear:
             n = self.n_machines
@@ -312,37 +347,51 @@ class DetailedSystem:
             "v_re_pu": v_re, "v_im_pu": v_im,
         }
 
-    def all_signals(self, x: NDArray, factors: tuple[NDArray, NDArray]) -> dict[str, NDArray]:
+    def all_signals(
+        self, x: NDArray, factors: tuple[NDArray, NDArray], p_mech_offset_pu: NDArray | None = None
+    ) -> dict[str, NDArray]:
         """`signals` plus the machines' and controls' outputs (``i_fd_pu``, ``v_s_pu``, ``efd_pu``, ``pm_pu``).
 
         The evaluation order of the module docstring up to the derivatives; ``(B, n)`` each.
+        ``p_mech_offset_pu`` ``(B, n)`` (internal machine order, machine base) is added to every
+        machine's mechanical power after the governors: a disturbance of the prime movers.
         """
         sig = self.signals(x, factors)
         b = x.shape[0]
         n = self.n_machines
-        i_fd = np.empty((b, n))
+        i_fd = np.empty((b, n), dtype=x.dtype)  # x complex: a complex-step derivative (`derivative`)
         for block in self.blocks:
             if block.kind == "machine":
                 out = block.model.output(block.params, block.states(x), _Slice(sig, block.machine_range()), block.refs)
                 i_fd[:, block.machine_range()] = out["i_fd_pu"]
         sig["i_fd_pu"] = i_fd
-        sig["efd_pu"] = np.broadcast_to(self.efd0, (b, n)).copy()
-        sig["pm_pu"] = np.broadcast_to(self.pm0, (b, n)).copy()
-        sig["v_s_pu"] = np.zeros((b, n))
+        sig["efd_pu"] = np.broadcast_to(self.efd0, (b, n)).astype(x.dtype)
+        sig["pm_pu"] = np.broadcast_to(self.pm0, (b, n)).astype(x.dtype)
+        sig["v_s_pu"] = np.zeros((b, n), dtype=x.dtype)
         target = {"stabilizer": "v_s_pu", "exciter": "efd_pu", "governor": "pm_pu"}
         for kind in ("stabilizer", "exciter", "governor"):
             for block in self.blocks:
                 if block.kind == kind:
                     out = block.model.output(block.params, block.states(x), _Gather(sig, block.machine), block.refs)
                     sig[target[kind]][:, block.machine] = out[target[kind]]
+        if p_mech_offset_pu is not None:
+            sig["pm_pu"] = sig["pm_pu"] + p_mech_offset_pu
         return sig
 
     def _view(self, block: Block, sig: dict[str, NDArray]) -> Mapping[str, NDArray]:
         return _Slice(sig, block.machine_range()) if block.kind == "machine" else _Gather(sig, block.machine)
 
-    def derivative(self, x: NDArray, factors: tuple[NDArray, NDArray]) -> NDArray[np.float64]:
-        """dx/dt ``(B, N)`` at states ``x (B, N)`` with the episodes' stage factors."""
-        sig = self.all_signals(x, factors)
+    def derivative(
+        self, x: NDArray, factors: tuple[NDArray, NDArray], p_mech_offset_pu: NDArray | None = None
+    ) -> NDArray[np.float64]:
+        """dx/dt ``(B, N)`` at states ``x (B, N)`` with the episodes' stage factors.
+
+        ``p_mech_offset_pu``: see `all_signals`. ``x`` may be complex (a complex-step
+        derivative, ``x + i h e_k``): every operation on the way is then complex-analytic, so
+        ``Im f(x + i h e_k) / h`` is column k of the Jacobian to rounding (the linear network
+        only: the Newton solve of saliency and ZIP loads is not).
+        """
+        sig = self.all_signals(x, factors, p_mech_offset_pu)
         out = np.empty_like(x)
         for block in self.blocks:
             block.write(out, block.model.derivative(block.params, block.states(x), self._view(block, sig), block.refs))
@@ -578,12 +627,14 @@ def build_detailed_system(
 
     # The state vector and its layout.
     x0 = np.concatenate(x0_parts)
-    names, owner = [], []
+    names, owner, kinds = [], [], []
     for block in blocks:
-        for state in block.model.state_names:
+        for j, state in enumerate(block.model.state_names):
+            kind = ("angle", "speed")[j] if block.kind == "machine" and j < 2 else block.kind
             for u, label in enumerate(block.labels):
                 names.append(f"{label}.{state}")
                 owner.append(int(rows_arr[block.machine[u]]))
+                kinds.append(kind)
     angle = np.empty(n, dtype=np.int64)
     speed = np.empty(n, dtype=np.int64)
     for block in blocks:
@@ -591,7 +642,7 @@ def build_detailed_system(
             start = block.offset + np.arange(block.n_units)
             angle[machine_order[block.machine]] = start
             speed[machine_order[block.machine]] = start + block.n_units
-    layout = StateLayout(tuple(names), np.array(owner, dtype=np.int64), angle, speed)
+    layout = StateLayout(tuple(names), np.array(owner, dtype=np.int64), angle, speed, tuple(kinds))
 
     # Stages and the network.
     schedules = [stage_configs(case, s, power_flow) for s in scenarios]

@@ -220,6 +220,6 @@ class DCExciter(Component):
     def project(cls, p: DCExciterParams, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with V_R put back inside its non-windup limits (after an integration step)."""
         lo, hi = cls._limits(p, signals["v_t_pu"])
-        out = np.array(x, dtype=float, copy=True)
+        out = np.array(x, copy=True)
         out[..., 2] = blocks.project_nonwindup(out[..., 2], lo, hi)
         return out

@@ -121,6 +121,6 @@ class SEXS(Component):
     @classmethod
     def project(cls, p: SEXSParams, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with E_fd put back inside its non-windup limits (after an integration step)."""
-        out = np.array(x, dtype=float, copy=True)
+        out = np.array(x, copy=True)
         out[..., 1] = blocks.project_nonwindup(out[..., 1], p.e_min_pu, p.e_max_pu)
         return out

@@ -157,6 +157,6 @@ class IEEEG1(Component):
     @classmethod
     def project(cls, p: IEEEG1Params, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with the gate put back inside its non-windup limits (after an integration step)."""
-        out = np.array(x, dtype=float, copy=True)
+        out = np.array(x, copy=True)
         out[..., 1] = blocks.project_nonwindup(out[..., 1], p.p_min_pu, p.p_max_pu)
         return out

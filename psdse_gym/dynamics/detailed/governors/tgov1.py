@@ -120,6 +120,6 @@ class TGOV1(Component):
     @classmethod
     def project(cls, p: TGOV1Params, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with the valve put back inside its non-windup limits (after an integration step)."""
-        out = np.array(x, dtype=float, copy=True)
+        out = np.array(x, copy=True)
         out[..., 0] = blocks.project_nonwindup(out[..., 0], p.v_min_pu, p.v_max_pu)
         return out

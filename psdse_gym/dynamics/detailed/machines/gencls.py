@@ -33,13 +33,15 @@ Initialization (terminal V and S from the power flow)::
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from psdse_gym.cases.machine_data import CLASSICAL_FIELDS
+from psdse_gym.cases.psse.dyr import DyrRecord
 from psdse_gym.dynamics.detailed.component import (
     MachineComponent,
     record_fields,
@@ -79,6 +81,22 @@ class GENCLS(MachineComponent):
         return GENCLSParams(
             h_s=f["H"], d_pu=f["D"], ra_pu=ra, xd_prime_pu=xs, omega_s_rad_s=np.full(u, 2.0 * np.pi * f_hz)
         )
+
+    @classmethod
+    def records_from(cls, records: Sequence[DyrRecord]) -> tuple[DyrRecord, ...]:
+        """The classical estimator model of a case: every machine record as a GENCLS (its H and D),
+        and no controls (a classical machine holds its |E'| and P_m; it has no field winding for an
+        exciter to drive). Its x'_d is the generator's (`psdse_gym.cases.machine_data.classical_machines`
+        sets the case's x'_d from each record's X'_d)."""
+        out = []
+        for r in records:
+            fields = CLASSICAL_FIELDS.get(r.model.upper())
+            if fields is None:
+                continue
+            h, d, _ = fields
+            out.append(DyrRecord(model=cls.name, bus=r.bus, unit_id=r.unit_id, values=(r.values[h], r.values[d]),
+                                 source=f"{r.source} (as {cls.name})"))
+        return tuple(out)
 
     @classmethod
     def stator_impedance(cls, p: GENCLSParams):

@@ -1,0 +1,359 @@
+"""`DetailedSystemModel`: an estimator's model of B episodes of a detailed (PSS/E-data) system.
+
+The same interface as the classical `psdse_gym.model.SystemModel` (what the baselines use:
+f, h and their Jacobians, Q, R, the prior, residuals), over another state: the estimator
+model's own (`state_names`, `state_kinds`; a `psdse_gym.dynamics.detailed.system.StateLayout`).
+Which models it holds is the task's *estimator-model choice* (`ESTIMATOR_MODELS`):
+
+==============  ==============================================================================
+``exact``       the plant's own records: machines, exciters, governors, stabilizers
+``two-axis``    GENROU / GENSAL as TWOAXIS (fourth order, no dampers, no saturation) with
+                ``x'_q = x'_d``, the plant's controls (`two_axis_records`)
+``classical``   every machine as GENCLS (H, D, x'_d), no controls (`GENCLS.records_from`)
+==============  ==============================================================================
+
+The plant and the estimator run the same code (`psdse_gym.dynamics.detailed`); they differ in
+which records build it. f is the RK4 transition over one report with the network of the
+telemetered stage (`psdse_gym.dynamics.detailed.integrate.rk4_step`, the truth's step), h the
+PMU channels of the estimator's network (`psdse_gym.dynamics.detailed.measurement`).
+
+Jacobians by complex step
+-------------------------
+``F = df/dx`` and ``dE/dx`` (for ``dh/dx``) are complex-step derivatives (Squire & Trapp,
+SIAM Review 40, 1998; Martins, Sturdza & Alonso, ACM TOMS 29, 2003): the N perturbed states
+``x + i h e_k`` go through f as one batch of ``B N`` rows, and ``Im f(x + i h e_k) / h`` is
+column k. With ``h = 1e-30`` there is no subtraction, so the result is exact to rounding, not
+to a finite-difference step, and it differentiates every model (limits, saturation, the
+projection after a step) without a hand-written Jacobian per model. It needs f to be
+complex-analytic on the way (no ``abs``, ``real`` or float buffers in the derivative); the
+tests hold F and dh/dx to central finite differences on every model choice.
+
+Stages are revealed as in `SystemModel`: a stage slot is filled in only once a report's
+telemetered stage shows it; f and h refuse a hidden stage with `StageNotRevealedError`.
+
+Shapes: ``x (B, N)`` or ``(B, K, N)`` (sigma points, particles), ``stage (B,)``, ``z (B, [K,] m)``.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+from psdse_gym.dynamics.detailed.integrate import rk4_step
+from psdse_gym.dynamics.detailed.machines.gencls import GENCLS
+from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
+from psdse_gym.dynamics.detailed.system import DetailedSystem
+from psdse_gym.dynamics.state import state_error, wrap_angle
+from psdse_gym.errors import ConfigError, StageNotRevealedError
+from psdse_gym.measurements.layout import ChannelLayout
+from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources, measure_sources_jacobian
+
+#: The estimator-model choices (module docstring).
+ESTIMATOR_MODELS = ("exact", "two-axis", "classical")
+
+#: Imaginary step of the complex-step derivatives (any value far below 1e-8 gives the same result).
+COMPLEX_STEP = 1e-30
+
+#: Variance floor added to Q's diagonal per report (rad^2, pu^2): keeps P positive definite. Far
+#: below the classical model's 1e-12 (`psdse_gym.model.PROCESS_NOISE_FLOOR`): the held power noise
+#: moves the fluxes and exciter states the measurements pin down by far less than 1e-6 per report,
+#: and a 1e-12 floor there made P too large in ~20 of Kundur's 52 directions (the UKF's mean NEES
+#: fell to about half the state dimension on Clean; 1e-16 puts it in the band).
+DETAILED_PROCESS_NOISE_FLOOR = 1e-16
+
+
+#: The states of an estimator model that are *not* the plant's quantity of the same name (the
+#: rest are, and are scored): the classical angle is that of E' behind x'_d, not the rotor's
+#: (they differ by the machine's internal load angle, tens of degrees); the two-axis E'_d is the
+#: EMF behind x'_d once ``x'_q = x'_d``, not GENROU's behind x'_q.
+NOT_THE_PLANTS = {"exact": (), "two-axis": ("e_d1_pu",), "classical": ("delta_rad",)}
+
+
+def estimator_records(records, choice: str) -> tuple:
+    """The dynamic records of the estimator-model ``choice`` (`ESTIMATOR_MODELS`) for a plant's ``records``."""
+    if choice == "exact":
+        return tuple(records)
+    if choice == "two-axis":
+        return two_axis_records(records)
+    if choice == "classical":
+        return GENCLS.records_from(records)
+    raise ConfigError(f"estimator_model must be one of {ESTIMATOR_MODELS}, got {choice!r}")
+
+
+def two_axis_records(records) -> tuple:
+    """`TWOAXIS.records_from` with ``X'q = X'd``: no transient saliency.
+
+    With ``x'_q != x'_d`` the stator is salient and the network equations are real-linear only
+    with a rotor-angle-dependent term (`psdse_gym.dynamics.detailed.network`), solved by a
+    complex Newton step that neither the linear PMU matrices nor a complex-step derivative
+    go through. Equal transient reactances are the classic simplification of the two-axis
+    model in a multimachine network (Sauer & Pai, *Power System Dynamics and Stability*, 1998,
+    sec. 7.2), and an estimator model is allowed to be simpler than the plant.
+    """
+    out = []
+    for r in TWOAXIS.records_from(records):
+        if r.model == TWOAXIS.name:
+            v = r.values  # T'do T'qo H D Xd Xq X'd X'q
+            r = type(r)(model=r.model, bus=r.bus, unit_id=r.unit_id, values=(*v[:7], v[6]),
+                        source=f"{r.source} (X'q = X'd)")
+        out.append(r)
+    return tuple(out)
+
+
+class DetailedSystemModel:
+    """Batched detailed model of B episodes at one operating point; see the module docstring.
+
+    Attributes
+    ----------
+    system
+        The estimator's `DetailedSystem` (a batch of one at the pre-disturbance state: its
+        blocks, base network and equilibrium ``x0``); the episodes' stages are the factors below.
+    state_names, state_kinds, angle_index, speed_index
+        The estimator state's layout (`StateLayout`): ``(N,)`` names and kinds, the rotor angle
+        and speed of each machine ``(n,)`` in generator order.
+    layout
+        The measurement channel layout.
+    n_machines, n_states, n_channels, n_stages, batch_size
+        n, N, m, S (stage slots), B.
+    report_interval_s, substeps_per_report, dt_s
+        f covers one report with ``substeps_per_report`` RK4 steps of ``dt_s``.
+    stage_gu, stage_gw
+        ``(B, S, 2n, 2R)``, ``(B, S, 2R, 2n)``: each episode's stage factors of the estimator's
+        network (`PortNetwork.gu`, ``gw``; NaN in the stages not yet revealed).
+    mats, available
+        `MeasurementMatrices` with leading ``(B, S)``; ``(B, S, m)`` channels that exist.
+    revealed_stages
+        ``(B,)`` the highest stage slot of each episode the telemetry has shown so far.
+    prior_mean, prior_cov, process_noise_cov
+        ``(B, N)``, ``(B, N, N)``, ``(B, N, N)``.
+    measurement_noise_var
+        ``(m,)`` diagonal of R.
+    noise_distribution, student_t_dof
+        Shape of the measurement noise, as in `SystemModel`.
+    """
+
+    #: Per-episode attributes sliced by `take`.
+    EPISODE_FIELDS = ("stage_gu", "stage_gw", "mats", "available", "revealed_stages", "prior_mean", "prior_cov",
+                      "process_noise_cov")
+
+    def __init__(
+        self,
+        system: DetailedSystem,
+        layout: ChannelLayout,
+        n_stages: int,
+        batch_size: int,
+        report_interval_s: float,
+        substeps_per_report: int,
+        process_noise_pu: float,
+        noise_distribution: str = "gaussian",
+        student_t_dof: float = 3.0,
+    ):
+        if system.batch_size != 1:
+            raise ValueError(f"the model's system is a batch of one (its base network), got {system.batch_size}")
+        n, s, b, m = system.n_machines, n_stages, batch_size, layout.n_channels
+        big_n = system.x0.shape[1]
+        self.system = system
+        states = system.layout
+        self.state_names, self.state_kinds = states.names, states.kinds
+        self.angle_index, self.speed_index = states.angle_index, states.speed_index
+        self.layout = layout
+        self.kinds = tuple(kind for kind, _ in layout.blocks)
+        self.n_machines, self.n_states, self.n_channels = n, big_n, m
+        self.n_stages, self.batch_size = s, b
+        self.report_interval_s = float(report_interval_s)
+        self.substeps_per_report = int(substeps_per_report)
+        self.dt_s = self.report_interval_s / self.substeps_per_report
+        self.stage_gu = np.zeros((b, s, 2 * n, 0))
+        self.stage_gw = np.zeros((b, s, 0, 2 * n))
+        self.mats = MeasurementMatrices(
+            v_pmu=np.zeros((b, s, len(layout.pmu_bus), n), dtype=complex),
+            v_term=np.zeros((b, s, len(layout.gen_rows), n), dtype=complex),
+            y_term=np.zeros((b, s, len(layout.gen_rows), n), dtype=complex),
+            i_branch=np.zeros((b, s, len(layout.branch_rows), n), dtype=complex),
+        )
+        self.available = np.ones((b, s, m), dtype=bool)
+        self.revealed_stages = np.zeros(b, dtype=np.int64)
+        self.prior_mean = np.broadcast_to(system.x0[0], (b, big_n)).copy()
+        self.prior_cov = np.tile(np.eye(big_n), (b, 1, 1))
+        q = held_power_noise_cov(system, self.dt_s, self.substeps_per_report, process_noise_pu)
+        self.process_noise_cov = np.broadcast_to(q, (b, big_n, big_n)).copy()
+        self.measurement_noise_var = layout.sigma**2
+        self.noise_distribution = str(noise_distribution)
+        self.student_t_dof = float(student_t_dof)
+        self._angle_channels = np.flatnonzero(layout.is_angle)
+
+    # ------------------------------------------------------------ env side
+    def set_episode(
+        self, row: int, factors: tuple[NDArray, NDArray], mats: MeasurementMatrices, available: NDArray[np.bool_],
+        prior_mean: NDArray, prior_cov: NDArray, revealed: int = 0,
+    ) -> None:
+        """Load one episode into row ``row``: its stage factors ``(gu (S, 2n, 2R), gw (S, 2R, 2n))``,
+        matrices and availability with leading ``(S,)``, the prior. Stages after ``revealed`` are hidden."""
+        gu, gw = factors
+        if gu.shape[-1] > self.stage_gu.shape[-1]:  # a wider stage change than any so far: pad every row
+            extra = gu.shape[-1] - self.stage_gu.shape[-1]
+            self.stage_gu = np.concatenate([self.stage_gu, np.zeros((*self.stage_gu.shape[:-1], extra))], axis=-1)
+            self.stage_gw = np.concatenate([self.stage_gw, np.zeros((*self.stage_gw.shape[:2], extra,
+                                                                    self.stage_gw.shape[-1]))], axis=-2)
+        r = gu.shape[-1]
+        self.stage_gu[row] = 0.0
+        self.stage_gw[row] = 0.0
+        self.stage_gu[row, :, :, :r] = gu
+        self.stage_gw[row, :, :r, :] = gw
+        for f in fields(MeasurementMatrices):
+            getattr(self.mats, f.name)[row] = getattr(mats, f.name)
+        self.available[row] = available
+        self.prior_mean[row] = prior_mean
+        self.prior_cov[row] = prior_cov
+        self.revealed_stages[row] = self.n_stages - 1
+        self.hide_stages(row, revealed)
+
+    def _stage_arrays(self) -> list[NDArray]:
+        return [self.stage_gu, self.stage_gw, *(getattr(self.mats, f.name) for f in fields(MeasurementMatrices))]
+
+    def hide_stages(self, row: int, revealed: int) -> None:
+        """Hide the stage slots of ``row`` after ``revealed`` (NaN, channels unavailable)."""
+        hidden = slice(revealed + 1, None)
+        for array in self._stage_arrays():
+            array[row, hidden] = np.nan
+        self.available[row, hidden] = False
+        self.revealed_stages[row] = min(int(self.revealed_stages[row]), revealed)
+
+    def reveal_stages(self, rows: NDArray[np.int64], upto: NDArray[np.int64], source: DetailedSystemModel) -> None:
+        """Show the stage slots of ``rows`` up to ``upto`` (per row), copied from ``source`` (the env's
+        copy of the same episodes with every stage filled in, loaded by the same `set_episode` calls)."""
+        rows, upto = np.asarray(rows), np.asarray(upto)
+        new = upto > self.revealed_stages[rows]
+        for row, last in zip(rows[new].tolist(), upto[new].tolist()):
+            shown = slice(int(self.revealed_stages[row]) + 1, last + 1)
+            for mine, theirs in zip(self._stage_arrays(), source._stage_arrays()):
+                mine[row, shown] = theirs[row, shown]
+            self.available[row, shown] = source.available[row, shown]
+            self.revealed_stages[row] = last
+
+    def take(self, rows: NDArray[np.int64] | slice) -> DetailedSystemModel:
+        """The episodes ``rows`` as a model of their own (shallow: shared parts are the same objects)."""
+        out = copy.copy(self)
+        for name in self.EPISODE_FIELDS:
+            value = getattr(self, name)
+            setattr(out, name, value.take((rows,)) if isinstance(value, MeasurementMatrices) else value[rows])
+        out.batch_size = int(out.prior_mean.shape[0])
+        return out
+
+    # ------------------------------------------------------- helpers
+    def _stage_rows(self, x: NDArray, stage: NDArray) -> NDArray[np.int64]:
+        stage = np.asarray(stage, dtype=np.int64).reshape(-1)
+        if x.shape[0] != self.batch_size or stage.shape[0] != self.batch_size or x.shape[-1] != self.n_states:
+            raise ValueError(
+                f"states {x.shape} and stages ({stage.shape[0]},) must be ({self.batch_size}, [K,] {self.n_states}) "
+                f"and ({self.batch_size},): one row per episode of the model's {self.n_states} states"
+            )
+        unseen = (stage > self.revealed_stages) | (stage < 0)
+        if unseen.any():
+            row = int(np.flatnonzero(unseen)[0])
+            raise StageNotRevealedError(
+                f"stage {int(stage[row])} of episode row {row} has not begun (the telemetry has shown stages "
+                f"0..{int(self.revealed_stages[row])}); a model knows a network stage only once a report's "
+                "stage shows it"
+            )
+        return stage
+
+    def _factors(self, stage: NDArray[np.int64], repeat: int) -> tuple[NDArray, NDArray]:
+        rows = np.arange(self.batch_size)
+        gu, gw = self.stage_gu[rows, stage], self.stage_gw[rows, stage]
+        if repeat > 1:
+            gu, gw = np.repeat(gu, repeat, axis=0), np.repeat(gw, repeat, axis=0)
+        return gu, gw
+
+    def _transition(self, x: NDArray, factors: tuple[NDArray, NDArray], p_mech_offset_pu=None) -> NDArray:
+        for _ in range(self.substeps_per_report):
+            x = rk4_step(self.system, x, self.dt_s, factors, p_mech_offset_pu)
+        return x
+
+    # ------------------------------------------------------- transition
+    def f(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
+        """State after one report interval, with the network of ``stage`` throughout."""
+        stage = self._stage_rows(x, stage)
+        k = 1 if x.ndim == 2 else x.shape[1]
+        return self._transition(x.reshape(-1, self.n_states), self._factors(stage, k)).reshape(x.shape)
+
+    def f_jacobian(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(f(x), F)`` with F = df/dx ``(B, N, N)`` by complex step through the RK4 sub-steps."""
+        stage = self._stage_rows(x, stage)
+        b, big_n = x.shape
+        probe = (x[:, None, :] + 1j * COMPLEX_STEP * np.eye(big_n)).reshape(-1, big_n)
+        out = self._transition(probe, self._factors(stage, big_n)).reshape(b, big_n, big_n)
+        return out.real[:, 0].copy(), np.swapaxes(out.imag, 1, 2) / COMPLEX_STEP
+
+    # ------------------------------------------------------- measurement
+    def _mats(self, x: NDArray, stage: NDArray[np.int64]) -> MeasurementMatrices:
+        mats = self.mats.take((np.arange(self.batch_size), stage))
+        return mats.take((slice(None), None)) if x.ndim == 3 else mats
+
+    def sources(self, x: NDArray) -> NDArray[np.complex128]:
+        """The machines' source phasors E ``(B, [K,] n)`` in generator order (what h measures)."""
+        e_re, e_im = self.system.source_phasors(x.reshape(-1, self.n_states))
+        return (e_re + 1j * e_im).reshape(*x.shape[:-1], self.n_machines)
+
+    def h(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
+        """Noise-free measurements of the states ``x`` in ``stage``, ``(B, [K,] m)``."""
+        stage = self._stage_rows(x, stage)
+        return measure_sources(self.sources(x), self._mats(x, stage), self.kinds)
+
+    def h_jacobian(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
+        """dh/dx ``(B, m, N)`` for ``x (B, N)``: the chain rule through E, with dE/dx by complex step."""
+        stage = self._stage_rows(x, stage)
+        b, big_n = x.shape
+        probe = (x[:, None, :] + 1j * COMPLEX_STEP * np.eye(big_n)).reshape(-1, big_n)
+        e_re, e_im = self.system.source_phasors(probe)
+        e_re, e_im = e_re.reshape(b, big_n, -1), e_im.reshape(b, big_n, -1)
+        e = e_re[:, 0].real + 1j * e_im[:, 0].real
+        de = np.swapaxes(e_re.imag + 1j * e_im.imag, 1, 2) / COMPLEX_STEP  # (B, n, N)
+        return measure_sources_jacobian(e, de, self._mats(x, stage), self.kinds)
+
+    # ------------------------------------------------------- residuals
+    def residual_z(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
+        """``a - b`` for measurement vectors, angle channels wrapped to (-pi, pi]."""
+        r = np.array(a - b, dtype=float)
+        r[..., self._angle_channels] = wrap_angle(r[..., self._angle_channels])
+        return r
+
+    def residual_x(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
+        """``a - b`` for states, rotor-angle entries wrapped to (-pi, pi]."""
+        return state_error(a, b, self.angle_index)
+
+    @property
+    def measurement_noise_cov(self) -> NDArray[np.float64]:
+        """R as a dense ``(m, m)`` diagonal matrix."""
+        return np.diag(self.measurement_noise_var)
+
+
+def held_power_noise_cov(
+    system: DetailedSystem, dt_s: float, substeps_per_report: int, process_noise_pu: float
+) -> NDArray[np.float64]:
+    """Q per report ``(N, N)`` of a mechanical-power noise held over each report.
+
+    The truth adds ``w ~ N(0, process_noise_pu^2 I)`` (pu, system base, one draw per machine
+    and report) to every machine's mechanical power for the length of a report, as the
+    classical truth does (`psdse_gym.model.held_power_noise_cov`). To first order the state
+    after the report moves by ``G w`` with ``G = df/dw`` at the pre-disturbance equilibrium
+    (complex step over the n machines, through the same RK4 sub-steps as f), so
+    ``Q = sigma^2 G G^T`` plus `DETAILED_PROCESS_NOISE_FLOOR` on the diagonal (rad^2 and pu^2;
+    the speeds' floor is divided by ``omega_s^2``, a speed being in pu).
+    """
+    n, big_n = system.n_machines, system.x0.shape[1]
+    factors = tuple(np.repeat(f, n, axis=0) for f in system.network.stage_factors(np.zeros(1, dtype=np.int64)))
+    x = np.repeat(system.x0, n, axis=0).astype(complex)
+    # w is on the system base; the machines' P_m is on their own (internal order).
+    offset = 1j * COMPLEX_STEP * np.eye(n) / system.mbase_ratio
+    for _ in range(substeps_per_report):
+        x = rk4_step(system, x, dt_s, factors, offset)
+    gain_internal = x.imag.T / COMPLEX_STEP  # (N, n): column i, internal machine i
+    q = process_noise_pu**2 * (gain_internal @ gain_internal.T)
+    # A speed in pu is 1 / omega_s of one in rad/s.
+    floor = np.full(big_n, DETAILED_PROCESS_NOISE_FLOOR)
+    floor[system.layout.speed_index] /= system.omega_s_rad_s**2
+    return 0.5 * (q + q.T) + np.diag(floor)

@@ -1,0 +1,285 @@
+"""`DetailedEpisodeEngine`: B episode slots whose truth is a detailed (PSS/E-data) simulation.
+
+Resetting a set of slots draws, per slot from its generator and in this order: the
+disturbance (the sampler, at the case's operating point), the truth's process noise (a
+mechanical-power error held over each report, as in the classical engine), the measurement
+errors and the prior. The truths of all the slots reset together are simulated in one batched
+RK4 run (`psdse_gym.dynamics.detailed.integrate.DetailedIntegrator`) and measured through the
+plant's network (`psdse_gym.dynamics.detailed.measurement`).
+
+What is scored is the estimator model's state (`DetailedSystemModel`): each of its states is
+matched by kind, unit and state name (`StateLayout.shared_keys`) to the plant's, and ``x_true`` holds
+the plant's states in the estimator's layout. A state that is not the plant's quantity of that
+name (`NOT_THE_PLANTS`: the classical model's angle, of E' behind x'_d rather than the rotor's;
+the two-axis E'_d once ``x'_q = x'_d``) is not scored: its ``x_true`` and errors are NaN, the
+reward averages the others (`scored_index`) and the harness's NEES is that of their block.
+
+The observation, step info, scoring and the truth told at the episode's end are
+`ReportEngine`'s, the same as on the classical envs; the end-of-episode info adds the RMSE of
+each kind of state (``rmse_angle_rad``, ``rmse_speed_pu``, ``rmse_machine_pu``, ...).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from psdse_gym.detailed_model import NOT_THE_PLANTS, DetailedSystemModel, estimator_records
+from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator
+from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices
+from psdse_gym.dynamics.detailed.system import STATE_KINDS, DetailedSystem, build_detailed_system
+from psdse_gym.dynamics.events import Scenario
+from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
+from psdse_gym.envs.detailed.config import DetailedEnvConfig
+from psdse_gym.envs.report_engine import Z_BOUND, ReportEngine
+from psdse_gym.errors import CaseError, ConfigError, ScenarioError, SimulationError
+from psdse_gym.grid.powerflow import solve_power_flow
+from psdse_gym.measurements.layout import build_layout
+from psdse_gym.measurements.noise import draw_episode_errors
+from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources
+
+logger = logging.getLogger(__name__)
+
+#: Redraws allowed per slot before a reset gives up on finding a stable episode.
+MAX_DRAWS = 200
+#: Unit of each kind of state (`STATE_KINDS`), for the per-kind RMSE keys of the episode's end.
+KIND_UNITS = {"angle": "rad", "speed": "pu", "machine": "pu", "stabilizer": "pu", "exciter": "pu", "governor": "pu"}
+
+
+@dataclass(frozen=True, eq=False)
+class _Draw:
+    scenario: Scenario
+    power_noise_pu: NDArray[np.float64]  # (T, n) system base, generator order
+
+
+class DetailedEpisodeEngine(ReportEngine):
+    """B detailed episode slots stepped together (see the module docstring)."""
+
+    def __init__(self, config: DetailedEnvConfig, batch_size: int):
+        if not isinstance(config, DetailedEnvConfig):
+            raise ConfigError(f"DetailedEpisodeEngine needs a DetailedEnvConfig, got {type(config).__name__}")
+        self.config = config
+        self.batch_size = int(batch_size)
+        case = config.case
+        self.layout = build_layout(case, config.pmu)
+        self.n_channels = self.layout.n_channels
+        self.n_reports = config.n_reports
+        self.t_s = np.arange(self.n_reports + 1) / config.pmu.rate_hz
+        self._power_flow = solve_power_flow(case)
+        self._model_records = estimator_records(case.dynamics, config.estimator_model)
+        quiet = [Scenario(())]
+        plant = build_detailed_system(case, quiet, self._power_flow)
+        model = build_detailed_system(case, quiet, self._power_flow, records=self._model_records)
+        self.n_machines = plant.n_machines
+        self.omega_s_rad_s = plant.omega_s_rad_s
+        self._plant_h_s = np.empty(self.n_machines)  # generator order, for the centre of inertia
+        self._plant_h_s[plant.machine_order] = plant.h_s
+        self.truth_index = _shared_states(plant, model, NOT_THE_PLANTS[config.estimator_model])
+        self.scored_index = np.flatnonzero(self.truth_index >= 0)
+        states = model.layout
+        self.state_names, self.state_kinds = states.names, states.kinds
+        self.n_states = len(states.names)
+        self.angle_index, self.speed_index = states.angle_index, states.speed_index
+        self.reward_scale_per_state = self._per_kind(config.reward_scale, config.state_reward_scale_pu)
+        self._prior_std = self._per_kind(config.prior_std, config.state_prior_std_pu)
+        self.model = self._new_model(model)
+        self._model_stages = self._new_model(model)
+        b, t1, d = self.batch_size, self.n_reports + 1, self.n_states
+        self.x_true = np.zeros((b, t1, d))
+        self.errors = np.full((b, self.n_reports, d), np.nan)
+        self.z_obs = np.zeros((b, t1, self.n_channels))
+        self.mask = np.zeros((b, t1, self.n_channels), dtype=np.int8)
+        self.stage = np.zeros((b, t1), dtype=np.int64)
+        self.true_stage = np.zeros((b, t1), dtype=np.int64)
+        self.phase = np.zeros((b, t1), dtype=np.int64)
+        self.k = np.zeros(b, dtype=np.int64)
+        self.scenarios: list[Scenario | None] = [None] * b
+        self.load_scales = np.ones(b)
+
+    def _new_model(self, system: DetailedSystem) -> DetailedSystemModel:
+        cfg = self.config
+        return DetailedSystemModel(
+            system, self.layout, cfg.max_stages, self.batch_size, cfg.pmu.report_interval_s, cfg.substeps_per_report,
+            cfg.process_noise_pu, noise_distribution=cfg.pmu.noise_distribution, student_t_dof=cfg.pmu.student_t_dof,
+        )
+
+    def _per_kind(self, shaft: tuple[float, float], other_pu: float) -> NDArray[np.float64]:
+        """``(N,)`` a scale per state: angles rad, speeds rad/s converted to pu, the others ``other_pu``."""
+        value = {"angle": shaft[0], "speed": shaft[1] / self.omega_s_rad_s}
+        return np.array([value.get(kind, other_pu) for kind in self.state_kinds])
+
+    # ------------------------------------------------------------------ the state
+    def state_label(self, j: int) -> str:
+        return f"{self.state_names[j]} ({self.state_kinds[j]})"
+
+    @property
+    def action_description(self) -> str:
+        return f"the {self.n_states} states of the {self.config.estimator_model!r} estimator model (model.state_names)"
+
+    def to_angle_speed(self, errors: NDArray) -> NDArray:
+        """Errors ``(..., N)`` as rotor angles (rad) and speed deviations (rad/s), ``(..., 2n)``."""
+        return np.concatenate([errors[..., self.angle_index], errors[..., self.speed_index] * self.omega_s_rad_s], -1)
+
+    # ------------------------------------------------------------------ draws
+    def _draw(self, rng: np.random.Generator, scenario: Scenario | None) -> _Draw:
+        cfg = self.config
+        if scenario is None:
+            scenario, scale = cfg.sampler.sample(rng, cfg.case, cfg.pmu.report_interval_s)
+            if scale != 1.0:
+                raise ConfigError(f"the sampler drew load scale {scale}; the detailed envs run at 1.0")
+        noise = rng.standard_normal((self.n_reports, self.n_machines)) * cfg.process_noise_pu
+        return _Draw(scenario, noise)
+
+    def _plant(self, scenarios: Sequence[Scenario]) -> DetailedSystem:
+        system = build_detailed_system(self.config.case, list(scenarios), self._power_flow)
+        if system.n_stages > self.config.max_stages:
+            raise ScenarioError(
+                f"a scenario has {system.n_stages} network stages; this env allows {self.config.max_stages} "
+                "(raise max_stages)"
+            )
+        return system
+
+    def _simulate(self, draws: Sequence[_Draw]) -> tuple[DetailedSystem, NDArray, NDArray[np.bool_]]:
+        """The plant of the draws, their truth ``(b, T+1, N_plant)`` in one batched run, and which lost synchronism."""
+        plant = self._plant([d.scenario for d in draws])
+        cfg = self.config
+        integrator = DetailedIntegrator(plant, cfg.dt_s)
+        # System-base noise per generator -> the machines' own base, internal order.
+        noise = np.stack([d.power_noise_pu for d in draws])[:, :, plant.machine_order] / plant.mbase_ratio
+        x = np.full((len(draws), self.n_reports + 1, plant.x0.shape[1]), np.nan)
+        x[:, 0] = integrator.x
+        lost = np.zeros(len(draws), dtype=bool)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(self.n_reports):
+                integrator.p_mech_offset_pu = noise[:, k]
+                x[:, k + 1] = integrator.step(cfg.substeps_per_report)
+                spread = np.abs(angle_from_coi(x[:, k + 1][:, plant.layout.angle_index], self._plant_h_s))
+                lost |= ~np.all(np.isfinite(x[:, k + 1]), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
+                if lost.all():
+                    break
+        return plant, x, lost
+
+    def reset(
+        self,
+        rows: Sequence[int],
+        rngs: Sequence[np.random.Generator],
+        scenarios: Sequence[Scenario | None] | None = None,
+        load_scales: Sequence[float | None] | None = None,
+    ) -> None:
+        """Start new episodes in slots ``rows``, drawing from ``rngs`` (one per row)."""
+        rows = list(rows)
+        scenarios = [None] * len(rows) if scenarios is None else list(scenarios)
+        for scale in load_scales or ():
+            if scale is not None and scale != 1.0:
+                raise ConfigError(f"reset option load_scale must be 1.0 (or None) on the detailed envs, got {scale}")
+        draws = [self._draw(rng, s) for rng, s in zip(rngs, scenarios)]
+        redrawable = np.array([s is None and self.config.sampler.rejects_unstable for s in scenarios])
+        for _ in range(MAX_DRAWS):
+            plant, x, lost = self._simulate(draws)
+            redraw = [i for i in range(len(draws)) if lost[i] and redrawable[i]]
+            for i in range(len(draws)):
+                if i not in redraw and not np.all(np.isfinite(x[i])):
+                    raise SimulationError(f"episode {draws[i].scenario.name!r} produced non-finite states")
+            if not redraw:
+                break
+            for i in redraw:
+                draws[i] = self._draw(rngs[i], None)
+        else:
+            raise SimulationError(f"no stable episode after {MAX_DRAWS} batches of draws from {self.config.sampler!r}")
+        self._finish_reset(rows, rngs, draws, plant, x)
+
+    def _finish_reset(
+        self, rows: list[int], rngs: Sequence[np.random.Generator], draws: list[_Draw], plant: DetailedSystem,
+        x_plant: NDArray,
+    ) -> None:
+        """Per slot: the estimator's model of the episode, measurements, prior, observations."""
+        cfg, case, pf = self.config, self.config.case, self._power_flow
+        exact = cfg.estimator_model == "exact"
+        model_system = plant if exact else build_detailed_system(
+            case, [d.scenario for d in draws], pf, records=self._model_records
+        )
+        kinds = tuple(kind for kind, _ in self.layout.blocks)
+        s_max = cfg.max_stages
+        for i, (row, rng, draw) in enumerate(zip(rows, rngs, draws)):
+            truth_mats, truth_available = detailed_measurement_matrices(
+                case, plant.take(np.array([i])), draw.scenario, pf, self.layout
+            )
+            if exact:
+                mats, available = truth_mats, truth_available
+            else:
+                mats, available = detailed_measurement_matrices(
+                    case, model_system.take(np.array([i])), draw.scenario, pf, self.layout
+                )
+            factors = tuple(_pad(f[i], s_max) for f in (model_system.network.gu, model_system.network.gw))
+            mats = MeasurementMatrices(*(_pad(getattr(mats, name), s_max) for name in _MATS))
+            available = _pad(available, s_max)
+            errors = draw_episode_errors(rng, cfg.pmu, self.layout.sigma, self.n_reports + 1)
+            prior_mean = self.model.system.x0[0] + self._prior_std * rng.standard_normal(self.n_states)
+            prior_cov = np.diag(self._prior_std**2)
+            self._model_stages.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=s_max - 1)
+            self.model.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=0)
+            stage = plant.stages_at(self.t_s)[i]
+            z_true = _measure_episode(plant, x_plant[i], truth_mats, stage, kinds, self.layout.n_channels)
+            delivered = errors.delivered & truth_available[stage]
+            z = np.clip(z_true + errors.additive, -Z_BOUND, Z_BOUND)
+            self.z_obs[row] = np.where(delivered, z, 0.0)
+            self.mask[row] = delivered
+            self.x_true[row] = np.where(self.truth_index >= 0, x_plant[i][:, self.truth_index], np.nan)
+            self.errors[row] = np.nan
+            self.true_stage[row] = stage
+            self.stage[row] = stage
+            self.phase[row] = plant.phase[i, stage]
+            self.k[row] = 0
+            self.scenarios[row] = draw.scenario
+            self.load_scales[row] = 1.0
+
+    def episode_info(self, rows: NDArray[np.int64]) -> dict[str, object]:
+        """`ReportEngine.episode_info` plus ``rmse_<kind>_<unit> (rows,)`` per kind of scored state."""
+        info = super().episode_info(rows)
+        errors = info["errors"]
+        kinds = np.array(self.state_kinds)
+        scored = self.truth_index >= 0
+        for kind in STATE_KINDS:
+            if np.any((kinds == kind) & scored):
+                sel = (kinds == kind) & scored
+                info[f"rmse_{kind}_{KIND_UNITS[kind]}"] = np.sqrt(np.mean(errors[..., sel] ** 2, axis=(1, 2)))
+        return info
+
+
+_MATS = ("v_pmu", "v_term", "y_term", "i_branch")
+
+
+def _shared_states(plant: DetailedSystem, model: DetailedSystem, unshared: tuple[str, ...]) -> NDArray[np.int64]:
+    """The plant's index of each of the model's states (same kind, unit and state name), -1 for
+    the states named in ``unshared`` (not the plant's quantity)."""
+    index = {name: i for i, name in enumerate(plant.layout.shared_keys())}
+    names = model.layout.shared_keys()
+    own = [name.rsplit(".", 1)[1] in unshared for name in model.layout.names]
+    missing = [model.layout.names[k] for k, name in enumerate(names) if name not in index and not own[k]]
+    if missing:
+        raise CaseError(f"the estimator model's states {missing[:3]} have no counterpart in the plant's states")
+    return np.array([-1 if own[k] else index[name] for k, name in enumerate(names)], dtype=np.int64)
+
+
+def _pad(a: NDArray, n_stages: int) -> NDArray:
+    """``a (S, ...)`` to ``(n_stages, ...)``, repeating the last stage."""
+    extra = n_stages - a.shape[0]
+    return a if extra <= 0 else np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
+
+
+def _measure_episode(
+    plant: DetailedSystem, x: NDArray, mats: MeasurementMatrices, stage: NDArray[np.int64], kinds, m: int
+) -> NDArray[np.float64]:
+    """True measurements ``(T, m)`` of one episode's states ``x (T, N)`` with the stage of each report."""
+    e_re, e_im = plant.source_phasors(x)
+    e = e_re + 1j * e_im
+    z = np.empty((len(stage), m))
+    for s in np.unique(stage):
+        at = np.flatnonzero(stage == s)
+        z[at] = measure_sources(e[at], mats.take((int(s),)), kinds)
+    return z
+

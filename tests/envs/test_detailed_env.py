@@ -1,0 +1,116 @@
+"""The detailed-dynamics envs: registered, Gymnasium-conform, scored on the estimator model's
+state, the vector env equal to the scalar env, bad arguments refused where they enter."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import psdse_gym  # noqa: F401  (registers the ids)
+from psdse_gym.detailed_model import ESTIMATOR_MODELS
+from psdse_gym.dynamics.events import Scenario
+from psdse_gym.envs.registration import DETAILED_TASK_IDS
+from psdse_gym.envs.report_engine import STEP_INFO_KEYS
+from psdse_gym.envs.sampler import ScenarioSampler
+from psdse_gym.errors import ActionError, ConfigError
+
+SEED = 5
+KUNDUR = "psdse_gym/Kundur-Clean-v1"
+
+
+@pytest.mark.parametrize("choice", ESTIMATOR_MODELS)
+def test_check_env(choice):
+    env = gym.make(KUNDUR, estimator_model=choice, episode_length_s=0.5)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", sorted(DETAILED_TASK_IDS))
+def test_every_detailed_id_makes_resets_and_steps(env_id):
+    env = gym.make(env_id, episode_length_s=0.1)
+    obs, info = env.reset(seed=SEED)
+    assert env.observation_space.contains(obs)
+    model = env.unwrapped.model
+    assert env.action_space.shape == (model.n_states,) == (len(model.state_names),)
+    _, reward, _, _, info = env.step(info["prior_mean"])
+    assert np.isfinite(reward) and set(info) == set(STEP_INFO_KEYS)
+
+
+@pytest.mark.parametrize("choice", ESTIMATOR_MODELS)
+def test_the_truth_scores_zero_and_the_episode_end_tells_each_kind(choice):
+    env = gym.make(KUNDUR, estimator_model=choice, episode_length_s=0.5)
+    _, info = env.reset(seed=SEED)
+    engine = env.unwrapped.engine
+    prior_reward = None
+    for k in range(engine.n_reports):
+        truth = np.nan_to_num(engine.x_true[0, k], nan=1.0)  # a state the truth has not is not scored
+        truth[engine.angle_index] += 2 * np.pi  # a whole turn is no error
+        _, reward, _, truncated, step_info = env.step(truth)
+        assert reward == pytest.approx(0.0, abs=1e-20)
+        if k == 0:
+            prior_reward = engine.score(info["prior_mean"][None], np.array([0]))[0][0]
+    assert truncated and prior_reward < -1e-3
+    kinds = set(env.unwrapped.model.state_kinds)
+    expected = {"rmse_speed_pu"} | ({"rmse_angle_rad", "rmse_machine_pu", "rmse_exciter_pu", "rmse_governor_pu"}
+                                     if choice != "classical" else set())
+    assert {k for k in step_info if k.startswith("rmse_")} == expected
+    assert all(step_info[k] == pytest.approx(0.0, abs=1e-12) for k in expected)
+    assert step_info["true_states"].shape == (engine.n_reports, engine.n_states) and kinds
+
+
+def test_the_vector_env_is_the_scalar_env_per_seed():
+    """To rounding: a batch pads every episode's stage factors to the widest (zero columns)."""
+    venv = gym.make_vec(KUNDUR, num_envs=2, vectorization_mode="vector_entry_point", episode_length_s=0.5)
+    obs_v, info_v = venv.reset(seed=SEED)
+    for i in range(2):
+        env = gym.make(KUNDUR, episode_length_s=0.5)
+        obs, info = env.reset(seed=SEED + i)
+        np.testing.assert_allclose(obs["z"], obs_v["z"][i], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(info["prior_mean"], info_v["prior_mean"][i])
+        np.testing.assert_allclose(env.unwrapped.engine.x_true[0], venv.unwrapped.engine.x_true[i], rtol=0, atol=1e-12)
+
+
+def test_reward_scales_and_priors_follow_the_kind_of_each_state():
+    env = gym.make(KUNDUR, episode_length_s=0.5, reward_scale=(0.02, 0.03), state_reward_scale_pu=0.5)
+    engine = env.unwrapped.engine
+    kinds = np.array(engine.state_kinds)
+    np.testing.assert_array_equal(engine.reward_scale_per_state[kinds == "angle"], 0.02)
+    np.testing.assert_allclose(engine.reward_scale_per_state[kinds == "speed"], 0.03 / engine.omega_s_rad_s)
+    np.testing.assert_array_equal(engine.reward_scale_per_state[kinds == "exciter"], 0.5)
+    _, info = env.reset(seed=SEED)
+    np.testing.assert_allclose(np.diag(info["prior_cov"])[kinds == "machine"], 0.01**2)
+
+
+def test_an_action_of_the_wrong_size_names_the_estimator_model():
+    env = gym.make(KUNDUR, estimator_model="classical", episode_length_s=0.5)
+    env.reset(seed=SEED)
+    with pytest.raises(ActionError, match="8 states of the 'classical' estimator model"):
+        env.step(np.zeros(52))
+    bad = env.unwrapped.model.prior_mean[0].copy()
+    bad[5] = np.nan
+    with pytest.raises(ActionError, match=r"GENCLS@2:1.omega_pu \(speed\)"):
+        env.step(bad)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"estimator_model": "fifth-order"}, "estimator_model must be one of"),
+        ({"model_error": True}, "model_error is not available on the detailed envs"),
+        ({"stage_telemetry": False}, "stage_telemetry must be True"),
+        ({"sampler": ScenarioSampler()}, r"load_scale_range must be \(1.0, 1.0\)"),
+        ({"state_prior_std_pu": 0.0}, "state_prior_std_pu"),
+        ({"case": "wscc9"}, "has no dynamic records"),
+    ],
+)
+def test_bad_arguments_are_refused_at_make(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        gym.make(KUNDUR, **kwargs)
+
+
+def test_a_load_scale_other_than_one_is_refused_at_reset():
+    env = gym.make(KUNDUR, episode_length_s=0.5)
+    with pytest.raises(ConfigError, match="load_scale must be 1.0"):
+        env.reset(seed=SEED, options={"load_scale": 1.05})
+    env.reset(seed=SEED, options={"scenario": Scenario.fault_and_trip(8, (8, 9), t_fault_s=0.1), "load_scale": 1.0})

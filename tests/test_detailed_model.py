@@ -1,0 +1,178 @@
+"""The detailed estimator model: complex-step Jacobians equal finite differences, the exact model
+is the plant, Q is the held power noise's, hidden stages are refused, and the PMU matrices give
+the network's own solution."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import psdse_gym  # noqa: F401  (registers the ids)
+from psdse_gym.cases import load_case
+from psdse_gym.detailed_model import (
+    DETAILED_PROCESS_NOISE_FLOOR,
+    ESTIMATOR_MODELS,
+    NOT_THE_PLANTS,
+    estimator_records,
+    held_power_noise_cov,
+)
+from psdse_gym.dynamics.detailed.integrate import rk4_step
+from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
+from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices
+from psdse_gym.dynamics.detailed.system import build_detailed_system
+from psdse_gym.dynamics.events import Scenario
+from psdse_gym.errors import SimulationError, StageNotRevealedError
+from psdse_gym.grid.powerflow import solve_power_flow
+from psdse_gym.measurements.config import PMUConfig
+from psdse_gym.measurements.layout import build_layout
+from psdse_gym.measurements.phasors import measure_sources
+
+#: Central differences' step (their own error is ~1e-9 here: truncation h^2, rounding eps / h).
+FD_STEP = 1e-6
+#: The Jacobians must equal central differences to this, relative to the largest entry.
+JACOBIAN_RTOL = 1e-8
+SEED = 3
+
+
+def _env(env_id: str, choice: str, **kwargs):
+    env = gym.make(env_id, estimator_model=choice, episode_length_s=2.0, **kwargs)
+    env.reset(seed=SEED)
+    return env.unwrapped
+
+
+def _central(fun, x, eps=FD_STEP):
+    n = x.shape[-1]
+    return np.stack([(fun(x + eps * np.eye(n)[k]) - fun(x - eps * np.eye(n)[k])) / (2 * eps) for k in range(n)], -1)
+
+
+def _perturbed(env, scale=1e-3):
+    """A state near the episode's truth at a fault-on report (every stage revealed)."""
+    engine = env.engine
+    model = engine._model_stages
+    k = int(np.argmax(engine.true_stage[0] == 1))
+    rng = np.random.default_rng(SEED)
+    x = np.where(np.isnan(engine.x_true[:1, k]), model.system.x0, engine.x_true[:1, k])  # unscored: the model's own
+    return model, x + scale * rng.standard_normal((1, model.n_states)), np.array([1])
+
+
+@pytest.mark.parametrize(
+    "env_id, choice",
+    [("psdse_gym/Kundur-Clean-v1", c) for c in ESTIMATOR_MODELS]
+    + [pytest.param("psdse_gym/NewEngland39Detailed-Clean-v1", "exact", marks=pytest.mark.slow)],
+)
+def test_jacobians_equal_central_differences(env_id, choice):
+    model, x, stage = _perturbed(_env(env_id, choice))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", np.exceptions.ComplexWarning)  # a float buffer would drop the step
+        fx, jac_f = model.f_jacobian(x, stage)
+        jac_h = model.h_jacobian(x, stage)
+    fd_f = _central(lambda z: model.f(z, stage), x)
+    fd_h = _central(lambda z: model.h(z, stage), x)
+    assert np.abs(jac_f - fd_f).max() <= JACOBIAN_RTOL * np.abs(jac_f).max()
+    assert np.abs(jac_h - fd_h).max() <= JACOBIAN_RTOL * np.abs(jac_h).max()
+    np.testing.assert_allclose(fx, model.f(x, stage), rtol=0, atol=1e-13)
+    assert np.abs(jac_f).max() > 1 and np.abs(jac_h).max() > 0.1  # not vacuous
+
+
+def test_the_exact_model_is_the_plant_over_every_report():
+    """Without process noise, f from each true state gives the next one, through the fault and
+    its clearing (the same RK4 step on the same network; events fall on reports)."""
+    env = _env("psdse_gym/Kundur-Clean-v1", "exact", process_noise_pu=0.0)
+    engine = env.engine
+    model, x, stage = engine._model_stages, engine.x_true[0], engine.true_stage[0]
+    assert len(np.unique(stage)) == 3
+    predicted = np.stack([model.f(x[k : k + 1], stage[k : k + 1])[0] for k in range(engine.n_reports)])
+    np.testing.assert_allclose(predicted, x[1:], rtol=0, atol=1e-11)
+
+
+def test_process_noise_cov_is_the_held_power_noises():
+    case = load_case("kundur")
+    system = build_detailed_system(case, [Scenario(())])
+    sigma, dt, substeps = 1e-2, 1 / 480, 8
+    q = held_power_noise_cov(system, dt, substeps, sigma)
+    n = system.n_machines
+    factors = system.network.stage_factors(np.zeros(1, dtype=np.int64))
+
+    def after_report(w_system_base):  # w (n,) per internal machine, system base
+        x = system.x0
+        for _ in range(substeps):
+            x = rk4_step(system, x, dt, factors, (w_system_base / system.mbase_ratio)[None])
+        return x[0]
+
+    gain = _central(after_report, np.zeros(n), eps=1e-3)  # x is all but linear in w: a large step, little rounding
+    expected = sigma**2 * gain @ gain.T
+    off = q - np.diag(np.diag(q)) - (expected - np.diag(np.diag(expected)))
+    assert np.abs(off).max() <= 1e-8 * np.abs(expected).max()
+    floor = np.full(q.shape[0], DETAILED_PROCESS_NOISE_FLOOR)
+    floor[system.layout.speed_index] /= system.omega_s_rad_s**2
+    np.testing.assert_allclose(np.diag(q), np.diag(expected) + floor, rtol=1e-7, atol=1e-20)
+
+
+def test_a_stage_not_yet_telemetered_is_refused():
+    env = _env("psdse_gym/Kundur-Clean-v1", "exact")
+    model = env.model
+    assert model.revealed_stages[0] == 0 and np.isnan(model.stage_gu[0, 1:]).all()
+    x = model.prior_mean
+    for method in (model.f, model.f_jacobian, model.h, model.h_jacobian):
+        with pytest.raises(StageNotRevealedError, match="stage 1 of episode row 0 has not begun"):
+            method(x, np.array([1]))
+
+
+def test_estimator_models_keep_a_subset_of_the_plants_states():
+    sizes = {}
+    for choice in ESTIMATOR_MODELS:
+        env = _env("psdse_gym/Kundur-Clean-v1", choice)
+        engine = env.engine
+        sizes[choice] = engine.n_states
+        names = env.model.state_names
+        shared = engine.truth_index[engine.scored_index]
+        assert len(set(shared)) == len(shared) and np.all(shared >= 0)
+        plant = build_detailed_system(load_case("kundur"), [Scenario(())]).layout
+        for k, j in zip(engine.scored_index, shared):  # same unit and state, same kind
+            assert names[k].split("@")[1] == plant.names[j].split("@")[1] and engine.state_kinds[k] == plant.kinds[j]
+        unscored = {names[k].rsplit(".", 1)[1] for k in np.flatnonzero(engine.truth_index < 0)}
+        assert unscored == set(NOT_THE_PLANTS[choice])
+        assert np.isnan(engine.x_true[0][:, engine.truth_index < 0]).all()
+    # 4 GENROU (6) + EXDC2 (5) + TGOV1 (2); two-axis drops the two damper fluxes; classical keeps delta, omega
+    assert sizes == {"exact": 52, "two-axis": 44, "classical": 8}
+
+
+def test_pmu_matrices_give_the_port_networks_terminal_voltages_and_powers():
+    case = load_case("ieee39_detailed")
+    pf = solve_power_flow(case)
+    scenario = Scenario.fault_and_trip(16, (16, 17), t_fault_s=0.1)
+    system = build_detailed_system(case, [scenario], pf)
+    layout = build_layout(case, PMUConfig())
+    mats, _ = detailed_measurement_matrices(case, system, scenario, pf, layout)
+    x = system.x0 + 1e-2 * np.random.default_rng(SEED).standard_normal(system.x0.shape)
+    e_re, e_im = system.source_phasors(x)
+    order = np.argsort(system.machine_order)  # internal machine of each generator position
+    kinds = tuple(kind for kind, _ in layout.blocks)
+    for stage in range(system.n_stages):
+        signals = system.signals(x, system.network.stage_factors(np.array([stage])))
+        v_t = (signals["v_re_pu"] + 1j * signals["v_im_pu"])[0, order]
+        np.testing.assert_allclose(mats.v_term[stage] @ (e_re + 1j * e_im)[0], v_t, rtol=0, atol=1e-13)
+        z = measure_sources(e_re + 1j * e_im, mats.take((stage,)), kinds)[0]
+        p_term = (signals["p_e_pu"] * system.mbase_ratio)[0, order]
+        np.testing.assert_allclose(z[layout.block("p_gen")], p_term[layout.gen_rows], rtol=0, atol=1e-12)
+
+
+def test_pmu_matrices_refuse_a_salient_network():
+    case = load_case("kundur")
+    records = TWOAXIS.records_from(case.dynamics)  # x'_q != x'_d: saliency
+    system = build_detailed_system(case, [Scenario(())], records=records)
+    with pytest.raises(SimulationError, match="linear network"):
+        layout = build_layout(case, PMUConfig())
+        detailed_measurement_matrices(case, system, Scenario(()), solve_power_flow(case), layout)
+
+
+def test_estimator_records_of_each_choice():
+    records = load_case("kundur").dynamics
+    models = {choice: {r.model for r in estimator_records(records, choice)} for choice in ESTIMATOR_MODELS}
+    assert models == {"exact": {"GENROU", "EXDC2", "TGOV1"}, "two-axis": {"TWOAXIS", "EXDC2", "TGOV1"},
+                      "classical": {"GENCLS"}}
+    two_axis = [r for r in estimator_records(records, "two-axis") if r.model == "TWOAXIS"]
+    assert all(r.values[7] == r.values[6] for r in two_axis)  # X'q = X'd
