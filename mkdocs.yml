@@ -18,11 +18,13 @@ nav:
   - The environment contract: env-contract.md
   - Tasks and their physics: tasks.md
   - The SystemModel: system-model.md
+  - DSE on the detailed models: detailed.md
   - Writing an estimator: estimators.md
   - Training a learned estimator: training.md
   - Reinforcement learning: rl.md
   - Your own case: cases.md
   - Leaderboard: leaderboard.md
+  - Detailed-dynamics leaderboard: leaderboard-detailed.md
   - Figures for papers: figures.md
   - API reference:
       - api/index.md

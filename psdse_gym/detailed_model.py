@@ -47,9 +47,10 @@ from psdse_gym.dynamics.detailed.machines.gencls import GENCLS
 from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
 from psdse_gym.dynamics.detailed.system import DetailedSystem
 from psdse_gym.dynamics.state import state_error, wrap_angle
-from psdse_gym.errors import ConfigError, StageNotRevealedError
+from psdse_gym.errors import ConfigError
 from psdse_gym.measurements.layout import ChannelLayout
 from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources, measure_sources_jacobian
+from psdse_gym.model import StageSlots, checked_stages
 
 #: The estimator-model choices (module docstring).
 ESTIMATOR_MODELS = ("exact", "two-axis", "classical")
@@ -103,7 +104,7 @@ def two_axis_records(records) -> tuple:
     return tuple(out)
 
 
-class DetailedSystemModel:
+class DetailedSystemModel(StageSlots):
     """Batched detailed model of B episodes at one operating point; see the module docstring.
 
     Attributes
@@ -212,27 +213,8 @@ class DetailedSystemModel:
         self.hide_stages(row, revealed)
 
     def _stage_arrays(self) -> list[NDArray]:
+        # The env's private copy is loaded by the same `set_episode` calls: its factors are as wide.
         return [self.stage_gu, self.stage_gw, *(getattr(self.mats, f.name) for f in fields(MeasurementMatrices))]
-
-    def hide_stages(self, row: int, revealed: int) -> None:
-        """Hide the stage slots of ``row`` after ``revealed`` (NaN, channels unavailable)."""
-        hidden = slice(revealed + 1, None)
-        for array in self._stage_arrays():
-            array[row, hidden] = np.nan
-        self.available[row, hidden] = False
-        self.revealed_stages[row] = min(int(self.revealed_stages[row]), revealed)
-
-    def reveal_stages(self, rows: NDArray[np.int64], upto: NDArray[np.int64], source: DetailedSystemModel) -> None:
-        """Show the stage slots of ``rows`` up to ``upto`` (per row), copied from ``source`` (the env's
-        copy of the same episodes with every stage filled in, loaded by the same `set_episode` calls)."""
-        rows, upto = np.asarray(rows), np.asarray(upto)
-        new = upto > self.revealed_stages[rows]
-        for row, last in zip(rows[new].tolist(), upto[new].tolist()):
-            shown = slice(int(self.revealed_stages[row]) + 1, last + 1)
-            for mine, theirs in zip(self._stage_arrays(), source._stage_arrays()):
-                mine[row, shown] = theirs[row, shown]
-            self.available[row, shown] = source.available[row, shown]
-            self.revealed_stages[row] = last
 
     def take(self, rows: NDArray[np.int64] | slice) -> DetailedSystemModel:
         """The episodes ``rows`` as a model of their own (shallow: shared parts are the same objects)."""
@@ -245,21 +227,9 @@ class DetailedSystemModel:
 
     # ------------------------------------------------------- helpers
     def _stage_rows(self, x: NDArray, stage: NDArray) -> NDArray[np.int64]:
-        stage = np.asarray(stage, dtype=np.int64).reshape(-1)
-        if x.shape[0] != self.batch_size or stage.shape[0] != self.batch_size or x.shape[-1] != self.n_states:
-            raise ValueError(
-                f"states {x.shape} and stages ({stage.shape[0]},) must be ({self.batch_size}, [K,] {self.n_states}) "
-                f"and ({self.batch_size},): one row per episode of the model's {self.n_states} states"
-            )
-        unseen = (stage > self.revealed_stages) | (stage < 0)
-        if unseen.any():
-            row = int(np.flatnonzero(unseen)[0])
-            raise StageNotRevealedError(
-                f"stage {int(stage[row])} of episode row {row} has not begun (the telemetry has shown stages "
-                f"0..{int(self.revealed_stages[row])}); a model knows a network stage only once a report's "
-                "stage shows it"
-            )
-        return stage
+        if x.shape[-1] != self.n_states:
+            raise ValueError(f"states {x.shape} must have the model's {self.n_states} states on their last axis")
+        return checked_stages(x, stage, self.revealed_stages)
 
     def _factors(self, stage: NDArray[np.int64], repeat: int) -> tuple[NDArray, NDArray]:
         rows = np.arange(self.batch_size)

@@ -68,6 +68,58 @@ def held_power_noise_cov(
     return q + PROCESS_NOISE_FLOOR * np.eye(2 * system.n_machines)
 
 
+def checked_stages(x: NDArray, stage: NDArray, revealed_stages: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``stage`` as ``(B,)`` integers, after checking that ``x`` and it have one row per episode of
+    the model (``B = len(revealed_stages)``) and that every stage has been telemetered."""
+    stage = np.asarray(stage, dtype=np.int64).reshape(-1)
+    batch = len(revealed_stages)
+    if x.shape[0] != batch or stage.shape[0] != batch:
+        raise ValueError(
+            f"states {x.shape} and stages ({stage.shape[0]},) must have the model's batch size "
+            f"{batch} on their first axis (one row per episode)"
+        )
+    unseen = (stage > revealed_stages) | (stage < 0)
+    if unseen.any():
+        row = int(np.flatnonzero(unseen)[0])
+        raise StageNotRevealedError(
+            f"stage {int(stage[row])} of episode row {row} has not begun (the telemetry has shown stages "
+            f"0..{int(revealed_stages[row])}); a model knows a network stage only once a report's "
+            "stage shows it"
+        )
+    return stage
+
+
+class StageSlots:
+    """Hiding and revealing the stage slots of a model's episodes (shared by the models).
+
+    A subclass has ``available (B, S, m)``, ``revealed_stages (B,)``, ``n_stages`` and lists in
+    `_stage_arrays` its other arrays with leading ``(B, S)`` (what a hidden stage sets to NaN).
+    """
+
+    def _stage_arrays(self) -> list[NDArray]:
+        raise NotImplementedError
+
+    def hide_stages(self, row: int, revealed: int) -> None:
+        """Hide the stage slots of ``row`` after ``revealed`` (NaN, channels unavailable)."""
+        hidden = slice(revealed + 1, None)
+        for array in self._stage_arrays():
+            array[row, hidden] = np.nan
+        self.available[row, hidden] = False
+        self.revealed_stages[row] = min(int(self.revealed_stages[row]), revealed)
+
+    def reveal_stages(self, rows: NDArray[np.int64], upto: NDArray[np.int64], source: StageSlots) -> None:
+        """Show the stage slots of ``rows`` up to ``upto`` (per row), copied from ``source`` (the
+        env's private copy of the same episodes with every stage filled in)."""
+        rows, upto = np.asarray(rows), np.asarray(upto)
+        new = upto > self.revealed_stages[rows]  # rare: only at a report whose stage is new
+        for row, last in zip(rows[new].tolist(), upto[new].tolist()):
+            shown = slice(int(self.revealed_stages[row]) + 1, last + 1)
+            for mine, theirs in zip(self._stage_arrays(), source._stage_arrays()):
+                mine[row, shown] = theirs[row, shown]
+            self.available[row, shown] = source.available[row, shown]
+            self.revealed_stages[row] = last
+
+
 @dataclass(frozen=True)
 class ModelStructure:
     """What a `SystemModel` shares across its episodes: sizes, the channel layout, the step.
@@ -120,7 +172,7 @@ class ModelStructure:
         )
 
 
-class SystemModel:
+class SystemModel(StageSlots):
     """Batched model of B episodes; see the module docstring.
 
     Attributes
@@ -279,27 +331,8 @@ class SystemModel:
         self.revealed_stages[row] = self.n_stages - 1
         self.hide_stages(row, revealed)
 
-    def hide_stages(self, row: int, revealed: int) -> None:
-        """Hide the stage slots of ``row`` after ``revealed`` (NaN, channels unavailable)."""
-        hidden = slice(revealed + 1, None)
-        self.system.y_red[row, hidden] = np.nan
-        for f in fields(MeasurementMatrices):
-            getattr(self.mats, f.name)[row, hidden] = np.nan
-        self.available[row, hidden] = False
-        self.revealed_stages[row] = min(int(self.revealed_stages[row]), revealed)
-
-    def reveal_stages(self, rows: NDArray[np.int64], upto: NDArray[np.int64], source: SystemModel) -> None:
-        """Show the stage slots of ``rows`` up to ``upto`` (per row), copied from ``source``
-        (the env's private copy of the same episodes with every stage filled in)."""
-        rows, upto = np.asarray(rows), np.asarray(upto)
-        new = upto > self.revealed_stages[rows]  # rare: only at a report whose stage is new
-        for row, last in zip(rows[new].tolist(), upto[new].tolist()):
-            shown = slice(int(self.revealed_stages[row]) + 1, last + 1)
-            self.system.y_red[row, shown] = source.system.y_red[row, shown]
-            for f in fields(MeasurementMatrices):
-                getattr(self.mats, f.name)[row, shown] = getattr(source.mats, f.name)[row, shown]
-            self.available[row, shown] = source.available[row, shown]
-            self.revealed_stages[row] = last
+    def _stage_arrays(self) -> list[NDArray]:
+        return [self.system.y_red, *(getattr(self.mats, f.name) for f in fields(MeasurementMatrices))]
 
     # ------------------------------------------------------- helpers
     def _per_episode(self, x: NDArray, stage: NDArray, measurement: bool = False) -> tuple:
@@ -307,20 +340,7 @@ class SystemModel:
 
         The measurement matrices are gathered only when asked for (h, not f).
         """
-        stage = np.asarray(stage, dtype=np.int64).reshape(-1)
-        if x.shape[0] != self.batch_size or stage.shape[0] != self.batch_size:
-            raise ValueError(
-                f"states {x.shape} and stages ({stage.shape[0]},) must have the model's batch size "
-                f"{self.batch_size} on their first axis (one row per episode)"
-            )
-        unseen = (stage > self.revealed_stages) | (stage < 0)
-        if unseen.any():
-            row = int(np.flatnonzero(unseen)[0])
-            raise StageNotRevealedError(
-                f"stage {int(stage[row])} of episode row {row} has not begun (the telemetry has shown stages "
-                f"0..{int(self.revealed_stages[row])}); a model knows a network stage only once a report's "
-                "stage shows it"
-            )
+        stage = checked_stages(x, stage, self.revealed_stages)
         rows = np.arange(x.shape[0])
         system = self.system
         y = system.y_red[rows, stage]

@@ -89,7 +89,10 @@ def run_episodes(
         estimates[:, k] = action
         if cov is not None:
             cov = np.asarray(cov).reshape(e, d, d)
-            nees[:, k], nll[:, k] = metrics.nees_and_nll(errors[:, k, scored], cov[:, scored][:, :, scored])
+            if len(scored) < d:  # the block of the scored states
+                nees[:, k], nll[:, k] = metrics.nees_and_nll(errors[:, k, scored], cov[:, scored][:, :, scored])
+            else:
+                nees[:, k], nll[:, k] = metrics.nees_and_nll(errors[:, k], cov)
             variances[:, k] = np.diagonal(cov, axis1=1, axis2=2)
         obs, _, _, _, step_info = envs.step(action)
         if progress is not None:

@@ -7,6 +7,7 @@ Usage::
     python scripts/bench.py --only pf --repeats 50 --json runs/bench.json
     python scripts/bench.py --scaling       # 9 to ~2000 buses; plot in runs/bench/scaling.png
     python scripts/bench.py --detailed      # detailed dynamics: NPCC faults vs ANDES, accuracy, f(x) cost
+    python scripts/bench.py --only detailed-dse  # EKF and UKF reports on the 39-bus detailed model
 
 Each section is a function ``(BenchArgs) -> Table`` in its own module of ``benchmarks/``,
 registered in `SECTIONS`; add a new one by writing the module and registering it under a
@@ -27,6 +28,7 @@ from pathlib import Path
 from benchmarks.common import BenchArgs, Table
 from benchmarks.decentralized import bench_decentralized
 from benchmarks.detailed import bench_detailed
+from benchmarks.detailed_dse import bench_detailed_dse
 from benchmarks.env import bench_env
 from benchmarks.filters import bench_filters
 from benchmarks.power_flow import bench_power_flow
@@ -43,6 +45,7 @@ SECTIONS: dict[str, Callable[[BenchArgs], Table]] = {
     "scaling": bench_scaling,
     "decentralized": bench_decentralized,
     "detailed": bench_detailed,
+    "detailed-dse": bench_detailed_dse,
 }
 
 

@@ -102,17 +102,7 @@ class EpisodeEngine(ReportEngine):
         if self._candidate_events is not None:
             self.model.candidates = empty_candidate_model(self.model, len(self._candidate_events))
             self.model.candidate_labels = ("pre-disturbance",) + tuple(label for label, _ in self._candidate_events)
-        b, t1, d = self.batch_size, self.n_reports + 1, 2 * self.n_machines
-        self.x_true = np.zeros((b, t1, d))
-        self.errors = np.full((b, self.n_reports, d), np.nan)
-        self.z_obs = np.zeros((b, t1, self.n_channels))
-        self.mask = np.zeros((b, t1, self.n_channels), dtype=np.int8)
-        self.stage = np.zeros((b, t1), dtype=np.int64)
-        self.true_stage = np.zeros((b, t1), dtype=np.int64)
-        self.phase = np.zeros((b, t1), dtype=np.int64)
-        self.k = np.zeros(b, dtype=np.int64)
-        self.scenarios: list[Scenario | None] = [None] * b
-        self.load_scales = np.ones(b)
+        self._allocate_slots()
 
     def _new_model(self) -> SystemModel:
         cfg = self.config

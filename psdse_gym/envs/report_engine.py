@@ -39,6 +39,21 @@ STEP_INFO_KEYS = ("t_s", "report", "stage")
 class ReportEngine:
     """Observation, scoring and the episode's truth over B slots (see the module docstring)."""
 
+    def _allocate_slots(self) -> None:
+        """The per-slot arrays of the module docstring, for ``batch_size`` slots of ``n_reports`` reports
+        of ``n_states`` states and ``n_channels`` channels."""
+        b, t1, d, m = self.batch_size, self.n_reports + 1, self.n_states, self.n_channels
+        self.x_true = np.zeros((b, t1, d))
+        self.errors = np.full((b, self.n_reports, d), np.nan)
+        self.z_obs = np.zeros((b, t1, m))
+        self.mask = np.zeros((b, t1, m), dtype=np.int8)
+        self.stage = np.zeros((b, t1), dtype=np.int64)
+        self.true_stage = np.zeros((b, t1), dtype=np.int64)
+        self.phase = np.zeros((b, t1), dtype=np.int64)
+        self.k = np.zeros(b, dtype=np.int64)
+        self.scenarios: list = [None] * b
+        self.load_scales = np.ones(b)
+
     def state_label(self, j: int) -> str:
         """What state ``j`` of an action is, in words with its unit (for error messages)."""
         raise NotImplementedError
@@ -110,7 +125,9 @@ class ReportEngine:
         err = state_error(np.clip(actions, -ACTION_BOUND, ACTION_BOUND), truth, self.angle_index)
         self.errors[rows, k] = err
         scored = self.scored_index
-        reward = -np.mean((err[:, scored] / self.reward_scale_per_state[scored]) ** 2, axis=1)
+        # Contiguous: an indexed copy can come out in another memory order, and the mean's summation
+        # order with it (a batch would then not score bit for bit as its scalar envs).
+        reward = -np.mean(np.ascontiguousarray(err[:, scored] / self.reward_scale_per_state[scored]) ** 2, axis=1)
         info = {"t_s": self.t_s[k], "report": k.copy(), "stage": self.stage[rows, k].copy()}
         if self.config.reveal_truth:
             info["true_state"] = truth.copy()

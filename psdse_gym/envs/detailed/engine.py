@@ -88,17 +88,7 @@ class DetailedEpisodeEngine(ReportEngine):
         self._prior_std = self._per_kind(config.prior_std, config.state_prior_std_pu)
         self.model = self._new_model(model)
         self._model_stages = self._new_model(model)
-        b, t1, d = self.batch_size, self.n_reports + 1, self.n_states
-        self.x_true = np.zeros((b, t1, d))
-        self.errors = np.full((b, self.n_reports, d), np.nan)
-        self.z_obs = np.zeros((b, t1, self.n_channels))
-        self.mask = np.zeros((b, t1, self.n_channels), dtype=np.int8)
-        self.stage = np.zeros((b, t1), dtype=np.int64)
-        self.true_stage = np.zeros((b, t1), dtype=np.int64)
-        self.phase = np.zeros((b, t1), dtype=np.int64)
-        self.k = np.zeros(b, dtype=np.int64)
-        self.scenarios: list[Scenario | None] = [None] * b
-        self.load_scales = np.ones(b)
+        self._allocate_slots()
 
     def _new_model(self, system: DetailedSystem) -> DetailedSystemModel:
         cfg = self.config

@@ -1,0 +1,56 @@
+"""Bench section ``detailed-dse``: one EKF and one UKF report on the 39-bus detailed system (the
+exact estimator model: 10 GENROU machines, 9 exciters and governors, 123 states) at batch 1 and
+batch 64, against the real-time budget of one report at 60 reports/s."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+import psdse_gym  # noqa: F401  (registers the ids)
+from baselines import EKF, UKF
+from benchmarks.common import BenchArgs, Table, median_time_s, yes
+
+#: One report at 60 reports/s, ms.
+_BUDGET_MS = 1000.0 / 60.0
+_FULL = ("psdse_gym/NewEngland39Detailed-Clean-v1", (1, 64))
+_QUICK = ("psdse_gym/Kundur-Clean-v1", (1, 8))
+_SEED = 21
+
+
+def _report_ms(env_id: str, cls, batch: int, repeats: int) -> tuple[float, int]:
+    """Median ms of one ``estimate`` call (predict over a report and update) on ``batch`` episodes."""
+    envs = gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point", episode_length_s=0.5)
+    obs, info = envs.reset(seed=_SEED)
+    estimator = cls.from_env(envs)
+    estimator.reset(obs, info)
+    obs, *_ = envs.step(estimator.estimate(obs))
+    return 1e3 * median_time_s(lambda: estimator.estimate(obs), repeats), envs.unwrapped.model.n_states
+
+
+def bench_detailed_dse(args: BenchArgs) -> Table:
+    env_id, batches = _QUICK if args.quick else _FULL
+    table = Table(
+        f"Detailed DSE: one report of {env_id.split('/')[-1]} (exact estimator model), against "
+        f"{_BUDGET_MS:.1f} ms (60 reports/s)",
+        ["estimator", "batch", "states", "ms / report (batched call)", "ms / episode-report", "real time"],
+    )
+    for cls in (EKF, UKF):
+        for batch in batches:
+            repeats = max(3, args.repeats // 4) if batch > 1 else max(5, args.repeats // 2)
+            ms, n_states = _report_ms(env_id, cls, batch, repeats)
+            per_episode = ms / batch
+            table.rows.append([cls.__name__, batch, n_states, ms, per_episode, yes(per_episode <= _BUDGET_MS)])
+    table.notes.append(
+        "where the time goes: f is 32 RK4 derivative evaluations per report (8 sub-steps), each a network solve "
+        "and every machine and control model; the EKF's F runs f on N complex copies of each state (complex step, "
+        "N = the states), the UKF runs f on its 2N + 1 sigma points"
+    )
+    for name, batch, n_states, _ms, per_episode, _ in table.rows:
+        if per_episode > _BUDGET_MS:
+            rows = n_states if name == "EKF" else 2 * n_states + 1
+            table.notes.append(
+                f"missed: {name} at batch {batch}, {per_episode:.1f} ms per episode-report: {batch} x {rows} rows "
+                "through 32 derivative evaluations; a hand-written Jacobian per model (the EKF) or a compiled "
+                "derivative (both) is what would bring it under the budget"
+            )
+    return table
