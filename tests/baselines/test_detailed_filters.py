@@ -24,7 +24,7 @@ SHORT = {"episode_length_s": 2.0}
 NEES_SHARE_BOUNDS = (0.7, 1.3)
 
 
-@pytest.mark.parametrize("estimator", ["ukf", "ckf"])
+@pytest.mark.parametrize("estimator", ["ukf", pytest.param("ckf", marks=pytest.mark.slow)])
 def test_sigma_point_filters_are_consistent_on_the_exact_model(estimator):
     r = evaluate(KUNDUR, [estimator], episodes=EPISODES, seed=SEED, **SHORT).estimators[estimator]
     lo, hi = NEES_SHARE_BOUNDS
@@ -46,6 +46,7 @@ def test_every_filter_runs_on_every_estimator_model(choice):
             assert r.rmse_delta_deg < 3.0, name
 
 
+@pytest.mark.slow
 def test_the_ekfs_estimate_is_the_ukfs_equal():
     result = evaluate(KUNDUR, ["ekf", "ukf"], episodes=4, seed=SEED, **SHORT)
     ekf, ukf = result.estimators["ekf"], result.estimators["ukf"]

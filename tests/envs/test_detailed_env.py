@@ -20,7 +20,7 @@ SEED = 5
 KUNDUR = "psdse_gym/Kundur-Clean-v1"
 
 
-@pytest.mark.parametrize("choice", ESTIMATOR_MODELS)
+@pytest.mark.parametrize("choice", ["exact"] + [pytest.param(c, marks=pytest.mark.slow) for c in ESTIMATOR_MODELS[1:]])
 def test_check_env(choice):
     env = gym.make(KUNDUR, estimator_model=choice, episode_length_s=0.5)
     check_env(env.unwrapped, skip_render_check=True)
