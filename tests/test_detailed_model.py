@@ -176,3 +176,11 @@ def test_estimator_records_of_each_choice():
                       "classical": {"GENCLS"}}
     two_axis = [r for r in estimator_records(records, "two-axis") if r.model == "TWOAXIS"]
     assert all(r.values[7] == r.values[6] for r in two_axis)  # X'q = X'd
+
+
+def test_states_of_another_size_are_refused_naming_the_size():
+    model = _env("psdse_gym/Kundur-Clean-v1", "classical").model
+    with pytest.raises(ValueError, match="the model's 8 states on their last axis"):
+        model.f(np.zeros((1, 52)), np.array([0]))
+    with pytest.raises(ValueError, match="batch size 1"):
+        model.h(np.zeros((2, 8)), np.array([0, 0]))
