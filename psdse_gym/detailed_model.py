@@ -10,6 +10,8 @@ Which models it holds is the task's *estimator-model choice* (`ESTIMATOR_MODELS`
 ``two-axis``    GENROU / GENSAL as TWOAXIS (fourth order, no dampers, no saturation) with
                 ``x'_q = x'_d``, the plant's controls (`two_axis_records`)
 ``classical``   every machine as GENCLS (H, D, x'_d), no controls (`GENCLS.records_from`)
+``unknown-      the plant's machines, no exciter or governor model: each unit's E_fd and P_m
+input``         are states that random-walk (`psdse_gym.dynamics.detailed.inputs`)
 ==============  ==============================================================================
 
 The plant and the estimator run the same code (`psdse_gym.dynamics.detailed`); they differ in
@@ -42,9 +44,11 @@ from dataclasses import fields
 import numpy as np
 from numpy.typing import NDArray
 
+from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
 from psdse_gym.dynamics.detailed.integrate import rk4_step
 from psdse_gym.dynamics.detailed.machines.gencls import GENCLS
 from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
+from psdse_gym.dynamics.detailed.registry import model_class
 from psdse_gym.dynamics.detailed.system import DetailedSystem
 from psdse_gym.dynamics.state import state_error, wrap_angle
 from psdse_gym.errors import ConfigError
@@ -53,7 +57,13 @@ from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources,
 from psdse_gym.model import StageSlots, checked_stages
 
 #: The estimator-model choices (module docstring).
-ESTIMATOR_MODELS = ("exact", "two-axis", "classical")
+ESTIMATOR_MODELS = ("exact", "two-axis", "classical", "unknown-input")
+
+#: Standard deviation per report of the random walk of the unknown inputs (pu, machine base):
+#: what Q lets E_fd and P_m move by in one report. A fault moves a high-gain exciter's E_fd by
+#: about 0.1 pu a report and a steam governor's P_m by about 1e-3; these are round values of
+#: that order, not tuned.
+UNKNOWN_INPUT_WALK_STD_PU = {"efd_pu": 0.05, "pm_pu": 0.005}
 
 #: Imaginary step of the complex-step derivatives (any value far below 1e-8 gives the same result).
 COMPLEX_STEP = 1e-30
@@ -70,7 +80,8 @@ DETAILED_PROCESS_NOISE_FLOOR = 1e-16
 #: rest are, and are scored): the classical angle is that of E' behind x'_d, not the rotor's
 #: (they differ by the machine's internal load angle, tens of degrees); the two-axis E'_d is the
 #: EMF behind x'_d once ``x'_q = x'_d``, not GENROU's behind x'_q.
-NOT_THE_PLANTS = {"exact": (), "two-axis": ("e_d1_pu",), "classical": ("delta_rad",)}
+#: The unknown-input model's P_m is the plant's, but a signal of its governor, not a state.
+NOT_THE_PLANTS = {"exact": (), "two-axis": ("e_d1_pu",), "classical": ("delta_rad",), "unknown-input": ("pm_pu",)}
 
 
 def estimator_records(records, choice: str) -> tuple:
@@ -81,7 +92,22 @@ def estimator_records(records, choice: str) -> tuple:
         return two_axis_records(records)
     if choice == "classical":
         return GENCLS.records_from(records)
+    if choice == "unknown-input":
+        return unknown_input_records(records)
     raise ConfigError(f"estimator_model must be one of {ESTIMATOR_MODELS}, got {choice!r}")
+
+
+def unknown_input_records(records) -> tuple:
+    """The machine records, and an `EFDIN` / `PMIN` record for each unit whose plant has an
+    exciter / a governor (a unit without one holds its E_fd / P_m, in the plant as here)."""
+    kinds = {name: model_class(name).kind for name in {r.model.upper() for r in records}}
+    out = [r for r in records if kinds[r.model.upper()] == "machine"]
+    for r in records:
+        unknown = {"exciter": EFDIN, "governor": PMIN}.get(kinds[r.model.upper()])
+        if unknown is not None:
+            out.append(type(r)(model=unknown.name, bus=r.bus, unit_id=r.unit_id, values=(),
+                               source=f"{r.source} (its output as a state)"))
+    return tuple(out)
 
 
 def two_axis_records(records) -> tuple:
@@ -180,6 +206,7 @@ class DetailedSystemModel(StageSlots):
         self.prior_mean = np.broadcast_to(system.x0[0], (b, big_n)).copy()
         self.prior_cov = np.tile(np.eye(big_n), (b, 1, 1))
         q = held_power_noise_cov(system, self.dt_s, self.substeps_per_report, process_noise_pu)
+        q += np.diag(unknown_input_walk_var(system))
         self.process_noise_cov = np.broadcast_to(q, (b, big_n, big_n)).copy()
         self.measurement_noise_var = layout.sigma**2
         self.noise_distribution = str(noise_distribution)
@@ -299,6 +326,15 @@ class DetailedSystemModel(StageSlots):
     def measurement_noise_cov(self) -> NDArray[np.float64]:
         """R as a dense ``(m, m)`` diagonal matrix."""
         return np.diag(self.measurement_noise_var)
+
+
+def unknown_input_walk_var(system: DetailedSystem) -> NDArray[np.float64]:
+    """``(N,)`` the random walk's variance per report of each unknown-input state (0 for the others)."""
+    var = np.zeros(system.x0.shape[1])
+    for block in system.blocks:
+        if block.model in (EFDIN, PMIN):
+            var[block.offset : block.offset + block.n_states] = UNKNOWN_INPUT_WALK_STD_PU[block.model.signal] ** 2
+    return var
 
 
 def held_power_noise_cov(

@@ -16,6 +16,7 @@ from psdse_gym.detailed_model import (
     DETAILED_PROCESS_NOISE_FLOOR,
     ESTIMATOR_MODELS,
     NOT_THE_PLANTS,
+    UNKNOWN_INPUT_WALK_STD_PU,
     estimator_records,
     held_power_noise_cov,
 )
@@ -137,7 +138,8 @@ def test_estimator_models_keep_a_subset_of_the_plants_states():
         assert unscored == set(NOT_THE_PLANTS[choice])
         assert np.isnan(engine.x_true[0][:, engine.truth_index < 0]).all()
     # 4 GENROU (6) + EXDC2 (5) + TGOV1 (2); two-axis drops the two damper fluxes; classical keeps delta, omega
-    assert sizes == {"exact": 52, "two-axis": 44, "classical": 8}
+    # unknown-input: the 4 GENROU (24) and each unit's E_fd and P_m
+    assert sizes == {"exact": 52, "two-axis": 44, "classical": 8, "unknown-input": 32}
 
 
 def test_pmu_matrices_give_the_port_networks_terminal_voltages_and_powers():
@@ -173,7 +175,7 @@ def test_estimator_records_of_each_choice():
     records = load_case("kundur").dynamics
     models = {choice: {r.model for r in estimator_records(records, choice)} for choice in ESTIMATOR_MODELS}
     assert models == {"exact": {"GENROU", "EXDC2", "TGOV1"}, "two-axis": {"TWOAXIS", "EXDC2", "TGOV1"},
-                      "classical": {"GENCLS"}}
+                      "classical": {"GENCLS"}, "unknown-input": {"GENROU", "EFDIN", "PMIN"}}
     two_axis = [r for r in estimator_records(records, "two-axis") if r.model == "TWOAXIS"]
     assert all(r.values[7] == r.values[6] for r in two_axis)  # X'q = X'd
 
@@ -184,3 +186,19 @@ def test_states_of_another_size_are_refused_naming_the_size():
         model.f(np.zeros((1, 52)), np.array([0]))
     with pytest.raises(ValueError, match="batch size 1"):
         model.h(np.zeros((2, 8)), np.array([0, 0]))
+
+
+def test_unknown_inputs_random_walk_and_start_at_the_plants_values():
+    env = _env("psdse_gym/Kundur-Clean-v1", "unknown-input")
+    model, engine = env.model, env.engine
+    names = model.state_names
+    efd = [k for k, name in enumerate(names) if name.startswith("EFDIN@")]
+    pm = [k for k, name in enumerate(names) if name.startswith("PMIN@")]
+    assert len(efd) == len(pm) == 4
+    q = np.diag(model.process_noise_cov[0])
+    assert np.all(q[efd] >= UNKNOWN_INPUT_WALK_STD_PU["efd_pu"] ** 2)
+    assert np.all(q[pm] >= UNKNOWN_INPUT_WALK_STD_PU["pm_pu"] ** 2)
+    # E_fd is the plant's exciter state: scored, and the model's equilibrium is the plant's
+    np.testing.assert_allclose(model.system.x0[0, efd], engine.x_true[0, 0, efd], rtol=0, atol=1e-12)
+    x = model.system.x0
+    np.testing.assert_allclose(model.f(x, np.array([0])), x, rtol=0, atol=1e-9)  # an equilibrium

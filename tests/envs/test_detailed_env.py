@@ -52,8 +52,12 @@ def test_the_truth_scores_zero_and_the_episode_end_tells_each_kind(choice):
             prior_reward = engine.score(info["prior_mean"][None], np.array([0]))[0][0]
     assert truncated and prior_reward < -1e-3
     kinds = set(env.unwrapped.model.state_kinds)
-    expected = {"rmse_speed_pu"} | ({"rmse_angle_rad", "rmse_machine_pu", "rmse_exciter_pu", "rmse_governor_pu"}
-                                     if choice != "classical" else set())
+    expected = {
+        "exact": {"rmse_angle_rad", "rmse_speed_pu", "rmse_machine_pu", "rmse_exciter_pu", "rmse_governor_pu"},
+        "two-axis": {"rmse_angle_rad", "rmse_speed_pu", "rmse_machine_pu", "rmse_exciter_pu", "rmse_governor_pu"},
+        "classical": {"rmse_speed_pu"},
+        "unknown-input": {"rmse_angle_rad", "rmse_speed_pu", "rmse_machine_pu", "rmse_exciter_pu"},  # P_m: no state
+    }[choice]
     assert {k for k in step_info if k.startswith("rmse_")} == expected
     assert all(step_info[k] == pytest.approx(0.0, abs=1e-12) for k in expected)
     assert step_info["true_states"].shape == (engine.n_reports, engine.n_states) and kinds

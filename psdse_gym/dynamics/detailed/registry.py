@@ -14,6 +14,7 @@ from psdse_gym.dynamics.detailed.exciters.ieeex1 import IEEEX1
 from psdse_gym.dynamics.detailed.exciters.sexs import SEXS
 from psdse_gym.dynamics.detailed.governors.ieeeg1 import IEEEG1
 from psdse_gym.dynamics.detailed.governors.tgov1 import TGOV1
+from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
 from psdse_gym.dynamics.detailed.machines.gencls import GENCLS
 from psdse_gym.dynamics.detailed.machines.genrou import GENROU
 from psdse_gym.dynamics.detailed.machines.gensal import GENSAL
@@ -33,6 +34,8 @@ MODELS: dict[str, type[Component]] = {
     TGOV1.name: TGOV1,
     IEEEG1.name: IEEEG1,
     IEEEST.name: IEEEST,
+    EFDIN.name: EFDIN,  # estimator models' unknown inputs, not PSS/E models
+    PMIN.name: PMIN,
 }
 
 

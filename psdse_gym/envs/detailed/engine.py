@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from psdse_gym.detailed_model import NOT_THE_PLANTS, DetailedSystemModel, estimator_records
+from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
 from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator
 from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices
 from psdse_gym.dynamics.detailed.system import STATE_KINDS, DetailedSystem, build_detailed_system
@@ -245,10 +246,14 @@ _MATS = ("v_pmu", "v_term", "y_term", "i_branch")
 
 def _shared_states(plant: DetailedSystem, model: DetailedSystem, unshared: tuple[str, ...]) -> NDArray[np.int64]:
     """The plant's index of each of the model's states (same kind, unit and state name), -1 for
-    the states named in ``unshared`` (not the plant's quantity)."""
+    the states named in ``unshared`` (not the plant's quantity) and for an unknown input the
+    plant has no state for (an exciter without an E_fd state)."""
     index = {name: i for i, name in enumerate(plant.layout.shared_keys())}
     names = model.layout.shared_keys()
-    own = [name.rsplit(".", 1)[1] in unshared for name in model.layout.names]
+    inputs = {f"{b.model.name}@{label.split('@', 1)[1]}" for b in model.blocks if b.model in (EFDIN, PMIN)
+              for label in b.labels}
+    own = [name.rsplit(".", 1)[1] in unshared or (name.rsplit(".", 1)[0] in inputs and key not in index)
+           for name, key in zip(model.layout.names, names)]
     missing = [model.layout.names[k] for k, name in enumerate(names) if name not in index and not own[k]]
     if missing:
         raise CaseError(f"the estimator model's states {missing[:3]} have no counterpart in the plant's states")

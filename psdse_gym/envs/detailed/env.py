@@ -19,7 +19,7 @@ class DetailedDSEEnv(DSEEnv):
     clearing and a line trip, at the case's operating point, with a small mechanical-power
     noise held over each report. Each step is one PMU report; the agent answers with its
     estimate of the state of the *estimator model* the task names (``estimator_model``):
-    ``"exact"`` (the plant's own models), ``"two-axis"`` or ``"classical"``
+    ``"exact"`` (the plant's own models), ``"two-axis"``, ``"classical"`` or ``"unknown-input"``
     (`psdse_gym.detailed_model`).
 
     ## Action Space
@@ -41,9 +41,9 @@ class DetailedDSEEnv(DSEEnv):
     ``-mean_i ((x_hat_i - x_i) / s_i)^2`` over the N states (angles wrapped), with the scale
     ``s_i`` of the state's kind: ``reward_scale = (0.01 rad, 0.01 rad/s)`` for the angles and
     speeds (a speed's scale in pu is ``0.01 / omega_s``), ``state_reward_scale_pu = 0.01`` for
-    every other state. Every state of the estimator model exists in the plant (matched by unit
-    and state name); the classical model's angle (E' behind x'_d) is scored against the plant's
-    rotor angle.
+    every other state. The estimator model's states are matched to the plant's by kind, unit and
+    state name; those that are not the plant's quantity (`NOT_THE_PLANTS`: the classical angle,
+    of E' behind x'_d; the two-axis E'_d; the unknown-input P_m) are not scored (NaN truth).
 
     ## Step info
 
