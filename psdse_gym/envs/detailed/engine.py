@@ -8,11 +8,12 @@ RK4 run (`psdse_gym.dynamics.detailed.integrate.DetailedIntegrator`) and measure
 plant's network (`psdse_gym.dynamics.detailed.measurement`).
 
 What is scored is the estimator model's state (`DetailedSystemModel`): each of its states is
-matched by kind, unit and state name (`StateLayout.shared_keys`) to the plant's, and ``x_true`` holds
-the plant's states in the estimator's layout. A state that is not the plant's quantity of that
-name (`NOT_THE_PLANTS`: the classical model's angle, of E' behind x'_d rather than the rotor's;
-the two-axis E'_d once ``x'_q = x'_d``) is not scored: its ``x_true`` and errors are NaN, the
-reward averages the others (`scored_index`) and the harness's NEES is that of their block.
+matched by kind, unit and state name (`StateLayout.shared_keys`) to the plant's, and ``x_true``
+holds the plant's states in the estimator's layout. A state that is not the plant's quantity of
+that name (`NOT_THE_PLANTS`: the classical model's angle, of E' behind x'_d rather than the
+rotor's; the two-axis E'_d once ``x'_q = x'_d``; the unknown-input P_m, not a state of the
+plant) is not scored: its ``x_true`` and errors are NaN, the reward averages the others
+(`scored_index`) and the harness's NEES is that of their block.
 
 The observation, step info, scoring and the truth told at the episode's end are
 `ReportEngine`'s, the same as on the classical envs; the end-of-episode info adds the RMSE of
