@@ -24,7 +24,9 @@ nav:
   - Reinforcement learning: rl.md
   - Your own case: cases.md
   - Leaderboard: leaderboard.md
-  - Detailed-dynamics leaderboard: leaderboard-detailed.md
+  - Detailed-dynamics leaderboards:
+      - Kundur: leaderboard-detailed/kundur/leaderboard.md
+      - New England 39-bus: leaderboard-detailed/ne39/leaderboard.md
   - Figures for papers: figures.md
   - API reference:
       - api/index.md

@@ -76,6 +76,8 @@ FLAT_CONTROLS = [
     ("EXDC2", 34, EXDC2_ROW),
     ("IEEEST", 34, IEEEST_POWER_ROW),
     ("IEEEG1", 35, IEEEG1_ROW),
+    ("EFDIN", 39, ()),  # an estimator model's unknown inputs
+    ("PMIN", 39, ()),
 ]
 FLAT_LOADS = ZIPShares(p_p=0.3, p_i=0.3, p_z=0.4, q_p=0.2, q_i=0.2, q_z=0.6)
 
