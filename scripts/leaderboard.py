@@ -247,8 +247,11 @@ def _on_board(label: str, env_id: str, extra: dict) -> bool:
     return env.unwrapped.model.n_states <= PF_MAX_STATES
 
 
-def to_markdown(board: dict[str, dict[str, dict[str, float] | None]], args: Args, command: str) -> str:
-    meta = provenance()
+def to_markdown(
+    board: dict[str, dict[str, dict[str, float] | None]], args: Args, command: str, meta: dict[str, str] | None = None
+) -> str:
+    """The board as markdown; ``meta`` is the `provenance` of the code that ran (taken at the start)."""
+    meta = provenance() if meta is None else meta
     tasks = list(board)
     estimators = list(dict.fromkeys(name for row in board.values() for name in row))
     lines = [
@@ -378,6 +381,7 @@ def plot(board: dict[str, dict[str, dict[str, float] | str | None]], path: Path)
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    meta = provenance()  # of the code that runs: the checkout may change during a long run
     try:
         board, failures = run(args)
     except SweepError as exc:  # a bad sweep option, or a run directory of other results
@@ -386,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command = "python scripts/leaderboard.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    markdown = to_markdown(board, args, command.strip())
+    markdown = to_markdown(board, args, command.strip(), meta)
     write_atomic(out / "leaderboard.md", markdown)
     write_atomic(out / "leaderboard.csv", to_csv(board))
     plot(board, out / PLOT_NAME)
