@@ -138,6 +138,15 @@ CLASSICAL_FIELDS = {
     "GENSAL": (3, 4, 7),
 }
 
+# Positions in `DyrRecord.values` of every reactance of a machine model (Xd, Xq, X'd, X'q, X''d,
+# Xl for GENROU; Xd, Xq, X'd, X''d, Xl for GENSAL): scaling them together keeps the record's
+# orderings (Xd >= X'd >= X''d > Xl, ...) valid. GENCLS has none (its X'd is the ZSORCE).
+REACTANCE_FIELDS = {
+    "GENCLS": (),
+    "GENROU": (6, 7, 8, 9, 10, 11),
+    "GENSAL": (5, 6, 7, 8, 9),
+}
+
 
 def classical_machines(case: Case, records: tuple[DyrRecord, ...]) -> Machines:
     """``case.machines`` made consistent with the machine records among ``records``.

@@ -103,9 +103,9 @@ TASKS: dict[str, Task] = {
 #: Detailed-dynamics systems (PSS/E machines, exciters, governors): id prefix -> case name.
 DETAILED_SYSTEMS = {"Kundur": "kundur", "NewEngland39Detailed": "ieee39_detailed"}
 
-#: The tasks the detailed envs offer (ModelError and UnknownSwitching need a perturbed plant and
-#: candidate networks there, which they do not have yet).
-DETAILED_TASK_NAMES = ("Clean", "LowRate", "Sparse", "Dropout", "BadData", "HeavyTail")
+#: The tasks the detailed envs offer (UnknownSwitching needs candidate networks there, which they
+#: do not have yet). ModelError perturbs the machine records too: H, D, and every reactance with x'_d.
+DETAILED_TASK_NAMES = ("Clean", "LowRate", "Sparse", "Dropout", "BadData", "ModelError", "HeavyTail")
 
 
 def detailed_task_kwargs(task: Task) -> dict[str, Any]:

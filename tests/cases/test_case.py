@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from psdse_gym.cases import PQ, load_case
+from psdse_gym.cases import PQ, load_case, perturb_parameters
+from psdse_gym.cases.machine_data import REACTANCE_FIELDS, classical_machines
 from psdse_gym.errors import CaseError
 
 
@@ -106,3 +107,21 @@ def test_sizes_and_synchronous_speed(wscc9):
     assert (wscc9.n_bus, wscc9.n_machines) == (9, 3)
     assert wscc9.omega_s_rad_s == pytest.approx(2 * np.pi * 60)
     assert np.count_nonzero(wscc9.buses.bus_type == PQ) == 6
+
+
+def test_perturbed_machine_records_agree_with_the_perturbed_machines():
+    """H, D and every reactance of each record move with its generator's factors; the other records stay."""
+    case = load_case("kundur")
+    wrong = perturb_parameters(case, np.random.default_rng(3), h_rel=0.1, xd_prime_rel=0.1, d_rel=0.25, load_rel=0.05)
+    summary = classical_machines(wrong, wrong.dynamics)
+    for name in ("h_s", "xd_prime_pu", "d_pu"):
+        np.testing.assert_allclose(getattr(summary, name), getattr(wrong.machines, name), rtol=1e-14, atol=0)
+    assert not np.allclose(wrong.machines.h_s, case.machines.h_s)
+    for before, after in zip(case.dynamics, wrong.dynamics):
+        if before.model not in REACTANCE_FIELDS:
+            assert after == before
+            continue
+        reactances = list(REACTANCE_FIELDS[before.model])
+        ratio = np.array(after.values)[reactances] / np.array(before.values)[reactances]
+        np.testing.assert_allclose(ratio, ratio[0], rtol=1e-14)  # one factor: their orderings kept
+        assert ratio[0] != 1.0

@@ -13,11 +13,15 @@ from psdse_gym.detailed_model import ESTIMATOR_MODELS
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.envs.registration import DETAILED_TASK_IDS
 from psdse_gym.envs.report_engine import STEP_INFO_KEYS
-from psdse_gym.envs.sampler import ScenarioSampler
+from psdse_gym.envs.sampler import ModelError, ScenarioSampler
 from psdse_gym.errors import ActionError, ConfigError
 
 SEED = 5
 KUNDUR = "psdse_gym/Kundur-Clean-v1"
+KUNDUR_MODEL_ERROR = "psdse_gym/Kundur-ModelError-v1"
+#: A fault at 0.3 s cleared by a line trip, on a noise-free plant: still until the fault.
+FAULT_AT_S = 0.3
+STILL = {"episode_length_s": 0.5, "process_noise_pu": 0.0}
 
 
 @pytest.mark.parametrize("choice", ["exact"] + [pytest.param(c, marks=pytest.mark.slow) for c in ESTIMATOR_MODELS[1:]])
@@ -101,7 +105,6 @@ def test_an_action_of_the_wrong_size_names_the_estimator_model():
     "kwargs, match",
     [
         ({"estimator_model": "fifth-order"}, "estimator_model must be one of"),
-        ({"model_error": True}, "model_error is not available on the detailed envs"),
         ({"stage_telemetry": False}, "stage_telemetry must be True"),
         ({"sampler": ScenarioSampler()}, r"load_scale_range must be \(1.0, 1.0\)"),
         ({"state_prior_std_pu": 0.0}, "state_prior_std_pu"),
@@ -118,3 +121,42 @@ def test_a_load_scale_other_than_one_is_refused_at_reset():
     with pytest.raises(ConfigError, match="load_scale must be 1.0"):
         env.reset(seed=SEED, options={"load_scale": 1.05})
     env.reset(seed=SEED, options={"scenario": Scenario.fault_and_trip(8, (8, 9), t_fault_s=0.1), "load_scale": 1.0})
+
+
+def _still_episode(env_id: str, **kwargs):
+    env = gym.make(env_id, **STILL, **kwargs)
+    env.reset(seed=SEED, options={"scenario": Scenario.fault_and_trip(8, (8, 9), t_fault_s=FAULT_AT_S)})
+    return env.unwrapped.engine
+
+
+def test_a_nil_model_error_is_the_clean_truth_simulated_episode_by_episode():
+    """The model-error path (a plant per slot, run alone) gives the batched path's truth."""
+    clean = _still_episode(KUNDUR)
+    nil = _still_episode(KUNDUR, model_error=ModelError(0.0, 0.0, 0.0, 0.0))
+    np.testing.assert_allclose(nil.x_true, clean.x_true, rtol=0, atol=1e-12)
+
+
+def test_model_error_moves_the_plant_to_its_own_equilibrium_and_keeps_the_model_nominal():
+    clean, wrong = _still_episode(KUNDUR), _still_episode(KUNDUR_MODEL_ERROR)
+    before = np.flatnonzero(clean.t_s[:-1] < FAULT_AT_S - 1e-9)
+    scored = wrong.scored_index
+    # Each plant sits still before the fault: its records, loads and operating point agree.
+    for engine in (clean, wrong):
+        drift = np.abs(engine.x_true[0, before][:, scored] - engine.x_true[0, 0, scored])
+        assert drift.max() < 1e-9
+    # The perturbed plant's equilibrium is not the nominal one; the estimator's model is.
+    np.testing.assert_allclose(clean.x_true[0, 0, scored], clean.model.system.x0[0, scored], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(wrong.model.system.x0, clean.model.system.x0)
+    angle_shift = np.abs(wrong.x_true[0, 0, wrong.angle_index] - clean.x_true[0, 0, clean.angle_index])
+    assert angle_shift.max() > 1e-3
+
+
+def test_the_model_error_vector_env_is_the_scalar_env_per_seed():
+    kwargs = {"episode_length_s": 0.25}
+    venv = gym.make_vec(KUNDUR_MODEL_ERROR, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    obs_v, _ = venv.reset(seed=SEED)
+    for i in range(2):
+        env = gym.make(KUNDUR_MODEL_ERROR, **kwargs)
+        obs, _ = env.reset(seed=SEED + i)
+        np.testing.assert_allclose(obs["z"], obs_v["z"][i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(env.unwrapped.engine.x_true[0], venv.unwrapped.engine.x_true[i], rtol=0, atol=1e-12)

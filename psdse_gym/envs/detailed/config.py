@@ -58,11 +58,6 @@ class DetailedEnvConfig(EnvConfig):
         **kwargs: Any,
     ) -> DetailedEnvConfig:
         """Check the arguments; `ConfigError` names a bad one (see `EnvConfig.build` for the shared ones)."""
-        if kwargs.get("model_error") not in (None, False):
-            raise ConfigError(
-                "model_error is not available on the detailed envs: their plant is the case's PSS/E data; give the "
-                "estimator a simpler model with estimator_model= instead"
-            )
         if kwargs.get("stage_telemetry", True) is not True:
             raise ConfigError("stage_telemetry must be True on the detailed envs (no candidate networks yet)")
         if sampler is None and kwargs.get("scenario") is None:

@@ -1,11 +1,16 @@
 """`DetailedEpisodeEngine`: B episode slots whose truth is a detailed (PSS/E-data) simulation.
 
 Resetting a set of slots draws, per slot from its generator and in this order: the
-disturbance (the sampler, at the case's operating point), the truth's process noise (a
-mechanical-power error held over each report, as in the classical engine), the measurement
-errors and the prior. The truths of all the slots reset together are simulated in one batched
-RK4 run (`psdse_gym.dynamics.detailed.integrate.DetailedIntegrator`) and measured through the
-plant's network (`psdse_gym.dynamics.detailed.measurement`).
+disturbance (the sampler, at the case's operating point), the plant's parameters where the
+config has a `ModelError` (`psdse_gym.cases.perturb_parameters`: H, D and the reactances of
+every machine record and every load; a draw whose power flow or initialization fails is drawn
+again), the truth's process noise (a mechanical-power error held over each report, as in the
+classical engine), the measurement errors and the prior. The truths of the slots reset
+together are simulated in one batched RK4 run
+(`psdse_gym.dynamics.detailed.integrate.DetailedIntegrator`) and measured through the plant's
+network (`psdse_gym.dynamics.detailed.measurement`). With a `ModelError` every episode's plant
+has parameters of its own and is simulated on its own, one run per slot: a reset of B slots
+costs B single-slot resets. The estimator's model keeps the case's nominal data.
 
 What is scored is the estimator model's state (`DetailedSystemModel`): each of its states is
 matched by kind, unit and state name (`StateLayout.shared_keys`) to the plant's, and ``x_true``
@@ -29,6 +34,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from psdse_gym.cases import Case
 from psdse_gym.detailed_model import NOT_THE_PLANTS, DetailedSystemModel, estimator_records
 from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
 from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator
@@ -38,8 +44,8 @@ from psdse_gym.dynamics.events import Scenario
 from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
 from psdse_gym.envs.detailed.config import DetailedEnvConfig
 from psdse_gym.envs.report_engine import Z_BOUND, ReportEngine
-from psdse_gym.errors import CaseError, ConfigError, ScenarioError, SimulationError
-from psdse_gym.grid.powerflow import solve_power_flow
+from psdse_gym.errors import CaseError, ConfigError, PowerFlowError, ScenarioError, SimulationError
+from psdse_gym.grid.powerflow import PowerFlowResult, solve_power_flow
 from psdse_gym.measurements.layout import build_layout
 from psdse_gym.measurements.noise import draw_episode_errors
 from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources
@@ -56,6 +62,9 @@ KIND_UNITS = {"angle": "rad", "speed": "pu", "machine": "pu", "stabilizer": "pu"
 class _Draw:
     scenario: Scenario
     power_noise_pu: NDArray[np.float64]  # (T, n) system base, generator order
+    plant: DetailedSystem | None = None  # one row, its own parameters: a ModelError draw's
+    case: Case | None = None  # ... and its case and operating point
+    power_flow: PowerFlowResult | None = None
 
 
 class DetailedEpisodeEngine(ReportEngine):
@@ -123,11 +132,36 @@ class DetailedEpisodeEngine(ReportEngine):
             scenario, scale = cfg.sampler.sample(rng, cfg.case, cfg.pmu.report_interval_s)
             if scale != 1.0:
                 raise ConfigError(f"the sampler drew load scale {scale}; the detailed envs run at 1.0")
+        plant = case = power_flow = None
+        if cfg.model_error is not None:
+            plant, case, power_flow = self._perturbed_plant(rng, scenario)
         noise = rng.standard_normal((self.n_reports, self.n_machines)) * cfg.process_noise_pu
-        return _Draw(scenario, noise)
+        return _Draw(scenario, noise, plant, case, power_flow)
 
-    def _plant(self, scenarios: Sequence[Scenario]) -> DetailedSystem:
-        system = build_detailed_system(self.config.case, list(scenarios), self._power_flow)
+    def _perturbed_plant(
+        self, rng: np.random.Generator, scenario: Scenario
+    ) -> tuple[DetailedSystem, Case, PowerFlowResult]:
+        """A plant of ``scenario`` with parameters drawn by the config's `ModelError`."""
+        last: Exception | None = None
+        for _ in range(MAX_DRAWS):
+            case = self.config.model_error.perturb(self.config.case, rng)
+            try:
+                power_flow = solve_power_flow(case)
+                return self._plant([scenario], case, power_flow), case, power_flow
+            except (PowerFlowError, SimulationError) as exc:  # no operating point, a limit hit: draw again
+                last = exc
+        raise SimulationError(
+            f"no valid perturbed plant after {MAX_DRAWS} draws of {self.config.model_error!r}; the last failed with "
+            f"{type(last).__name__}: {last}"
+        ) from last
+
+    def _plant(
+        self, scenarios: Sequence[Scenario], case: Case | None = None, power_flow: PowerFlowResult | None = None
+    ) -> DetailedSystem:
+        """The plant of ``scenarios`` on ``case`` (default the config's, at its own operating point)."""
+        if case is None:
+            case, power_flow = self.config.case, self._power_flow
+        system = build_detailed_system(case, list(scenarios), power_flow)
         if system.n_stages > self.config.max_stages:
             raise ScenarioError(
                 f"a scenario has {system.n_stages} network stages; this env allows {self.config.max_stages} "
@@ -135,9 +169,22 @@ class DetailedEpisodeEngine(ReportEngine):
             )
         return system
 
-    def _simulate(self, draws: Sequence[_Draw]) -> tuple[DetailedSystem, NDArray, NDArray[np.bool_]]:
-        """The plant of the draws, their truth ``(b, T+1, N_plant)`` in one batched run, and which lost synchronism."""
-        plant = self._plant([d.scenario for d in draws])
+    def _simulate(self, draws: Sequence[_Draw]) -> tuple[list[DetailedSystem], NDArray, NDArray[np.bool_]]:
+        """The plant of each draw (one row each), their truth ``(b, T+1, N_plant)`` and which lost synchronism.
+
+        Draws of the case's own parameters run together in one batched run; a `ModelError`
+        draw's plant has parameters of its own and runs alone.
+        """
+        if self.config.model_error is None:
+            plant = self._plant([d.scenario for d in draws])
+            x, lost = self._run(plant, draws)
+            return [plant.take(np.array([i])) for i in range(len(draws))], x, lost
+        runs = [self._run(d.plant, [d]) for d in draws]
+        x, lost = (np.concatenate(parts) for parts in zip(*runs))
+        return [d.plant for d in draws], x, lost
+
+    def _run(self, plant: DetailedSystem, draws: Sequence[_Draw]) -> tuple[NDArray, NDArray[np.bool_]]:
+        """The truth ``(b, T+1, N_plant)`` of ``plant``'s b rows under the draws' noise, and which lost synchronism."""
         cfg = self.config
         integrator = DetailedIntegrator(plant, cfg.dt_s)
         # System-base noise per generator -> the machines' own base, internal order.
@@ -153,7 +200,7 @@ class DetailedEpisodeEngine(ReportEngine):
                 lost |= ~np.all(np.isfinite(x[:, k + 1]), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
                 if lost.all():
                     break
-        return plant, x, lost
+        return x, lost
 
     def reset(
         self,
@@ -171,7 +218,7 @@ class DetailedEpisodeEngine(ReportEngine):
         draws = [self._draw(rng, s) for rng, s in zip(rngs, scenarios)]
         redrawable = np.array([s is None and self.config.sampler.rejects_unstable for s in scenarios])
         for _ in range(MAX_DRAWS):
-            plant, x, lost = self._simulate(draws)
+            plants, x, lost = self._simulate(draws)
             redraw = [i for i in range(len(draws)) if lost[i] and redrawable[i]]
             for i in range(len(draws)):
                 if i not in redraw and not np.all(np.isfinite(x[i])):
@@ -182,31 +229,32 @@ class DetailedEpisodeEngine(ReportEngine):
                 draws[i] = self._draw(rngs[i], None)
         else:
             raise SimulationError(f"no stable episode after {MAX_DRAWS} batches of draws from {self.config.sampler!r}")
-        self._finish_reset(rows, rngs, draws, plant, x)
+        self._finish_reset(rows, rngs, draws, plants, x)
 
     def _finish_reset(
-        self, rows: list[int], rngs: Sequence[np.random.Generator], draws: list[_Draw], plant: DetailedSystem,
+        self, rows: list[int], rngs: Sequence[np.random.Generator], draws: list[_Draw], plants: list[DetailedSystem],
         x_plant: NDArray,
     ) -> None:
         """Per slot: the estimator's model of the episode, measurements, prior, observations."""
         cfg, case, pf = self.config, self.config.case, self._power_flow
-        exact = cfg.estimator_model == "exact"
-        model_system = plant if exact else build_detailed_system(
+        # The estimator's model is the plant itself only when it has the plant's models and parameters.
+        the_plant = cfg.estimator_model == "exact" and cfg.model_error is None
+        model_system = None if the_plant else build_detailed_system(
             case, [d.scenario for d in draws], pf, records=self._model_records
         )
         kinds = tuple(kind for kind, _ in self.layout.blocks)
         s_max = cfg.max_stages
         for i, (row, rng, draw) in enumerate(zip(rows, rngs, draws)):
+            plant = plants[i]
             truth_mats, truth_available = detailed_measurement_matrices(
-                case, plant.take(np.array([i])), draw.scenario, pf, self.layout
+                draw.case or case, plant, draw.scenario, draw.power_flow or pf, self.layout
             )
-            if exact:
+            model_i = plant if the_plant else model_system.take(np.array([i]))
+            if the_plant:
                 mats, available = truth_mats, truth_available
             else:
-                mats, available = detailed_measurement_matrices(
-                    case, model_system.take(np.array([i])), draw.scenario, pf, self.layout
-                )
-            factors = tuple(_pad(f[i], s_max) for f in (model_system.network.gu, model_system.network.gw))
+                mats, available = detailed_measurement_matrices(case, model_i, draw.scenario, pf, self.layout)
+            factors = tuple(_pad(f[0], s_max) for f in (model_i.network.gu, model_i.network.gw))
             mats = MeasurementMatrices(*(_pad(getattr(mats, name), s_max) for name in _MATS))
             available = _pad(available, s_max)
             errors = draw_episode_errors(rng, cfg.pmu, self.layout.sigma, self.n_reports + 1)
@@ -214,7 +262,7 @@ class DetailedEpisodeEngine(ReportEngine):
             prior_cov = np.diag(self._prior_std**2)
             self._model_stages.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=s_max - 1)
             self.model.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=0)
-            stage = plant.stages_at(self.t_s)[i]
+            stage = plant.stages_at(self.t_s)[0]
             z_true = _measure_episode(plant, x_plant[i], truth_mats, stage, kinds, self.layout.n_channels)
             delivered = errors.delivered & truth_available[stage]
             z = np.clip(z_true + errors.additive, -Z_BOUND, Z_BOUND)
@@ -224,7 +272,7 @@ class DetailedEpisodeEngine(ReportEngine):
             self.errors[row] = np.nan
             self.true_stage[row] = stage
             self.stage[row] = stage
-            self.phase[row] = plant.phase[i, stage]
+            self.phase[row] = plant.phase[0, stage]
             self.k[row] = 0
             self.scenarios[row] = draw.scenario
             self.load_scales[row] = 1.0

@@ -70,8 +70,9 @@ class DetailedDSEEnv(DSEEnv):
     ``pmu``, ``sampler`` (its ``load_scale_range`` must be (1, 1):
     `psdse_gym.envs.detailed.config.nominal_sampler`), ``scenario``, ``episode_length_s``,
     ``substeps_per_report``, ``process_noise_pu``, ``prior_std``, ``dtype``, ``reward_scale``,
-    ``max_stages``, ``reveal_truth``. Not available here: ``model_error``, ``stage_telemetry=False``,
-    rendering.
+    ``max_stages``, ``reveal_truth``, ``model_error`` (the plant's H, D, machine reactances and
+    loads drawn per episode, `psdse_gym.cases.perturb_parameters`; the estimator model keeps the
+    case's data). Not available here: ``stage_telemetry=False``, rendering.
 
     ## Version History
 
