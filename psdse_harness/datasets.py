@@ -42,7 +42,7 @@ import psdse_gym
 from psdse_gym.atomic import atomic_open
 from psdse_harness.sweep import SweepConfig, batch_envs, run_units, seed_chunks
 from psdse_harness.units import SweepError, UnitOutput, spec_digest
-from psdse_gym.envs.registration import canonical_env_kwargs, registered_kwargs
+from psdse_gym.envs.registration import canonical_env_kwargs, is_detailed, registered_kwargs
 from psdse_gym.errors import PsdseError
 
 logger = logging.getLogger(__name__)
@@ -303,6 +303,11 @@ def generate_dataset(
     env_kwargs = dict(env_kwargs or {})
     if seeds.step != 1 or len(seeds) < 1:
         raise DatasetError(f"seeds must be a non-empty range with step 1, got {seeds!r}")
+    if is_detailed(env_id):
+        raise DatasetError(
+            f"env_id {env_id!r} is a detailed-dynamics env; the datasets hold the classical envs' swing model "
+            "(δ and Δω per machine), so use a classical id (psdse_gym.envs.registration.TASK_IDS)"
+        )
     units = dataset_units(env_id, seeds, env_kwargs, batch_size, sweep.chunk_episodes if sweep is not None else None)
     outcome = run_units(units, sweep, progress)
     if outcome.failures:

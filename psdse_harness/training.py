@@ -55,7 +55,7 @@ from baselines.learned.gaussian import error_scale, gaussian_nll
 from baselines.learned.networks import build_network
 from psdse_gym.atomic import atomic_open
 from psdse_harness.datasets import EpisodeDataset
-from psdse_gym.envs.registration import canonical_env_kwargs, registered_kwargs
+from psdse_gym.envs.registration import canonical_env_kwargs, is_detailed, registered_kwargs
 from baselines.learned.gru import GRUNet
 from baselines.learned.kalmannet import KalmanNetNet
 from baselines.learned.torch_model import DTYPE, TorchSystemModel, wrap_angle
@@ -129,6 +129,11 @@ class TrainConfig:
         if not isinstance(self.env_kwargs, dict):
             raise TrainingError(f"env_kwargs must be a dict, got {type(self.env_kwargs).__name__}")
         real("nll_weight", self.nll_weight, TrainingError, low=0.0)
+        if is_detailed(self.env_id):
+            raise TrainingError(
+                f"env_id {self.env_id!r} is a detailed-dynamics env; the learned estimators train on the classical "
+                "envs' swing model (δ and Δω per machine), so use a classical id (psdse_gym.envs.registration.TASK_IDS)"
+            )
 
     @property
     def hidden(self) -> int:

@@ -221,7 +221,12 @@ def check_trained_env(ckpt: Mapping[str, Any], env_id: str | None, env_kwargs: M
 
 def check_structure(trained: ModelStructure, model: ModelLike, where: str = "checkpoint") -> None:
     """Refuse a network whose model structure is not the env model's (it could not even run)."""
-    have = model.structure
+    have = getattr(model, "structure", None)
+    if not isinstance(have, ModelStructure):
+        raise CheckpointError(
+            f"{where} is a network of the classical envs' swing model (δ and Δω per machine); this env's model is a "
+            f"{type(model).__name__} (a detailed-dynamics env), which the learned estimators do not take"
+        )
     if have != trained:
         diff = [
             f"{name}: trained {getattr(trained, name)!r}, env {getattr(have, name)!r}"

@@ -30,6 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from baselines.base import EstimatorError
 from psdse_gym.model import ModelStructure, SystemModel
 
 #: The tensor type of every model quantity.
@@ -91,6 +92,11 @@ class TorchSystemModel:
     @classmethod
     def from_system_model(cls, model: SystemModel) -> TorchSystemModel:
         """A snapshot of the current rows of a numpy `SystemModel` (keep it current with `sync`)."""
+        if not isinstance(model, SystemModel):
+            raise EstimatorError(
+                f"the torch model mirrors the classical envs' SystemModel; got a {type(model).__name__} (a "
+                "detailed-dynamics env's), which it does not take"
+            )
         out = cls(model.structure, model.episode_arrays())
         out.revealed_stages = np.array(model.revealed_stages)
         return out

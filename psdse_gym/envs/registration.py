@@ -88,6 +88,12 @@ def register_envs() -> None:
             register(id=env_id, entry_point=entry, vector_entry_point=vector_entry, kwargs=dict(kwargs))
 
 
+def is_detailed(env_id: str) -> bool:
+    """Whether ``env_id`` is registered as a detailed-dynamics env (`DetailedDSEEnv`)."""
+    spec = registry.get(env_id)
+    return spec is not None and spec.entry_point == DETAILED_ENTRY_POINT
+
+
 # ---------------------------------------------------------------------- env identity
 #: Spec keys of a vector env that are not env arguments.
 NON_ENV_KWARGS = frozenset({"num_envs", "vectorization_mode", "render_mode", "max_episode_steps"})

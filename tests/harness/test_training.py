@@ -130,6 +130,8 @@ def test_bad_configs_are_refused():
         TrainConfig(model="gru", lr=float("nan"))
     with pytest.raises(TrainingError, match=r"seed must be an integer >= 0, got -1"):
         TrainConfig(model="gru", seed=-1)
+    with pytest.raises(TrainingError, match="'psdse_gym/Kundur-Clean-v1' is a detailed-dynamics env"):
+        TrainConfig(model="gru", env_id="psdse_gym/Kundur-Clean-v1")
 
 
 # ---------------------------------------------------------------------- the script

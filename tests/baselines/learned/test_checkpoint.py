@@ -201,3 +201,11 @@ def test_shipped_checkpoint_runs_in_the_harness(path):
     assert result.rmse_omega_rad_s < SHIPPED_MAX_OMEGA_RAD_S
     assert result.divergence_rate == 0.0
     assert np.isfinite(result.nees_mean) and np.isfinite(result.nll_mean)
+
+
+@pytest.mark.parametrize("kind", sorted(ESTIMATOR))
+def test_a_detailed_env_is_refused_by_the_learned_estimators_by_name(kind):
+    """They are built on the classical swing model; a detailed env's model is another layout."""
+    env = gym.make("psdse_gym/Kundur-Clean-v1", episode_length_s=0.1)
+    with pytest.raises(CheckpointError, match=r"DetailedSystemModel \(a detailed-dynamics env\)"):
+        ESTIMATOR[kind].from_env(env, checkpoint=shipped_checkpoint(kind, SHIPPED_CLEAN), allow_other_env=True)

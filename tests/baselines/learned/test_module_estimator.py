@@ -131,3 +131,11 @@ def test_a_bad_estimate_shape_is_named():
     with pytest.raises(EstimatorError, match=r"estimate must be a \(1, 6\) tensor, got \(1, 2\)"):
         ModuleEstimator.from_env(envs, Wrong()).reset(obs, info)
     envs.close()
+
+
+def test_a_module_with_the_torch_model_refuses_a_detailed_env():
+    import gymnasium as gym
+
+    env = gym.make("psdse_gym/Kundur-Clean-v1", episode_length_s=0.1)
+    with pytest.raises(EstimatorError, match="got a DetailedSystemModel"):
+        ModuleEstimator.from_env(env, nn.Identity(), with_model=True)
