@@ -52,6 +52,9 @@ DETAILED_ESTIMATORS = ("ekf", "ukf", "ckf", "enkf", "pf", "robust-ukf")
 #: its particles cannot cover the 44 to 123 states of the others (on Kundur's exact model, 20
 #: episodes: mean NEES 1.5e7 against 52, delta RMSE 3.7x the UKF's, at 16x its time).
 PF_MAX_STATES = 20
+#: Systems of the detailed board by default: NPCC (382 states on its exact model, its data read
+#: from an installed ANDES) runs only when named with --systems.
+DETAILED_BOARD_SYSTEMS = ("Kundur", "NewEngland39Detailed")
 #: Leaderboard seeds start here (apart from anything a learned model trains on).
 LEADERBOARD_SEED = 10_000
 #: Episodes per cell: enough for a 95 % interval over episodes to mean something.
@@ -84,7 +87,7 @@ class Args:
     def resolved(self) -> Args:
         """Fill the sizes that depend on ``--quick``."""
         if self.detailed:
-            systems = self.systems or (["Kundur"] if self.quick else list(DETAILED_SYSTEMS))
+            systems = self.systems or (["Kundur"] if self.quick else list(DETAILED_BOARD_SYSTEMS))
             tasks = self.tasks or list(DETAILED_TASK_NAMES)
             estimators = self.estimators or list(DETAILED_ESTIMATORS)
         else:
@@ -117,7 +120,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--quick", action="store_true", help=f"WSCC9 (Kundur) only ({MIN_EPISODES} episodes per task)")
     p.add_argument(
         "--detailed", action="store_true",
-        help=f"the detailed-dynamics board: systems {list(DETAILED_SYSTEMS)}, tasks {list(DETAILED_TASK_NAMES)}, "
+        help=f"the detailed-dynamics board: systems {list(DETAILED_BOARD_SYSTEMS)}, tasks {list(DETAILED_TASK_NAMES)}, "
         f"one column per estimator model, estimators {list(DETAILED_ESTIMATORS)}",
     )
     p.add_argument("--estimator-models", nargs="+", default=list(ESTIMATOR_MODELS),

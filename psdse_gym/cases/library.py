@@ -89,11 +89,13 @@ package (PSS/E version 33 layout); `Case.dynamics` holds the records.
     61970-302 GovSteam0 typical values (as for Kundur). The bus-39 unit, the equivalent of the
     interconnection (H = 500 s on 100 MVA), has neither exciter nor governor, as in the source.
 
-Not built in: the NPCC 48-machine 140-bus system. Its origin is J. H. Chow's ``datanp48.m``
-of the Power System Toolbox (MIT licence), converted to PSS/E form (``npcc.raw``,
-``npcc_full.dyr``) by CURENT and shipped inside ANDES, whose licence (GPL-3.0) does not let
-this BSD package ship the converted files. ``load_case(<andes>/cases/npcc/npcc.raw)`` reads
-them from an ANDES installation (with the ``npcc_full.dyr`` passed as ``dyr=``); the tests do so.
+Not built in, read from an installed ANDES: the NPCC 48-machine 140-bus system (``"npcc"``).
+Its origin is J. H. Chow's ``datanp48.m`` of the Power System Toolbox (MIT licence), converted
+to PSS/E form (``npcc.raw``, ``npcc_full.dyr``: GENROU and GENCLS machines, IEEEX1 exciters,
+TGOV1 governors) by CURENT and shipped inside ANDES, whose licence (GPL-3.0) does not let this
+BSD package ship the converted files. ``load_case("npcc")`` reads those two files from the
+installed ANDES package (``pip install andes``); it locates the package's folder without
+importing it (`ANDES_CASES`).
 
 Why one long module: every built-in case's data and sources (the citations, the unit
 conversions, the parameters that are ours) are documented here next to the code that builds it.
@@ -101,6 +103,7 @@ conversions, the parameters that are ours) are documented here next to the code 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -428,6 +431,32 @@ DETAILED_CASES = {
 }
 
 
+#: Cases read from an installed ANDES package's ``cases`` folder: name -> (``.raw``, ``.dyr``).
+ANDES_CASES = {"npcc": ("npcc/npcc.raw", "npcc/npcc_full.dyr")}
+
+
+def andes_case_files(name: str) -> tuple[Path, Path] | None:
+    """The ``.raw`` and ``.dyr`` of ANDES case ``name`` (`ANDES_CASES`) in the installed ANDES
+    package, or None when ANDES is not installed or lacks them. ANDES is not imported."""
+    spec = importlib.util.find_spec("andes")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    root = Path(next(iter(spec.submodule_search_locations))) / "cases"
+    raw, dyr = (root / relative for relative in ANDES_CASES[name])
+    return (raw, dyr) if raw.is_file() and dyr.is_file() else None
+
+
+def _andes_case(name: str) -> Case:
+    files = andes_case_files(name)
+    if files is None:
+        raise CaseError(
+            f"case {name!r} reads its data from an installed ANDES package (GPL-3.0, so this package cannot ship "
+            "them), which is not installed or lacks them: pip install andes (its data files are read, the package "
+            "is not imported)"
+        )
+    return _from_raw(files[0], name, files[1])
+
+
 def available_cases() -> list[str]:
     """Names of the built-in cases with classical machine data (see also `detailed_cases`)."""
     return sorted(BUILTIN_CASES)
@@ -447,7 +476,8 @@ def load_case(
     ----------
     name_or_path
         One of `available_cases` (``"wscc9"``, ``"ieee14"``, ``"ieee39"``, ...) or of
-        `detailed_cases` (``"kundur"``, ``"ieee39_detailed"``), or a path to a MATPOWER case
+        `detailed_cases` (``"kundur"``, ``"ieee39_detailed"``) or of `ANDES_CASES` (``"npcc"``, read
+        from an installed ANDES), or a path to a MATPOWER case
         file or a PSS/E ``.raw`` file (versions 32 and 33, `psdse_gym.cases.psse.read_raw`).
     machines
         For MATPOWER files only: a machine-data CSV, or ``"default"`` to force
@@ -463,6 +493,10 @@ def load_case(
         or inconsistent data.
     """
     key = str(name_or_path)
+    if key in ANDES_CASES:
+        if machines is not None or dyr is not None:
+            raise CaseError(f"case {key!r} has its own dynamic data; 'machines' and 'dyr' are for files")
+        return _andes_case(key)
     builtin = BUILTIN_CASES.get(key) or DETAILED_CASES.get(key)
     if builtin is not None:
         if machines is not None:
@@ -486,5 +520,6 @@ def load_case(
         return case if dyr is None else with_dynamics(case, dyr)
     raise CaseError(
         f"unknown case {key!r}; built-in cases are {available_cases()}, cases with dynamic data "
-        f"{detailed_cases()}, or pass a path to a MATPOWER .m or PSS/E .raw file"
+        f"{detailed_cases()}, read from an installed ANDES {sorted(ANDES_CASES)}, or pass a path to a MATPOWER .m "
+        "or PSS/E .raw file"
     )

@@ -100,8 +100,10 @@ TASKS: dict[str, Task] = {
 }
 
 
-#: Detailed-dynamics systems (PSS/E machines, exciters, governors): id prefix -> case name.
-DETAILED_SYSTEMS = {"Kundur": "kundur", "NewEngland39Detailed": "ieee39_detailed"}
+#: Detailed-dynamics systems (PSS/E machines, exciters, governors): id prefix -> case name. NPCC's
+#: data are read from an installed ANDES (`psdse_gym.cases.library.ANDES_CASES`): its ids make an
+#: env only where ANDES is installed.
+DETAILED_SYSTEMS = {"Kundur": "kundur", "NewEngland39Detailed": "ieee39_detailed", "NPCC": "npcc"}
 
 #: The tasks the detailed envs offer (UnknownSwitching needs candidate networks there, which they
 #: do not have yet). ModelError perturbs the machine records too: H, D, and every reactance with x'_d.

@@ -9,12 +9,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import psdse_gym  # noqa: F401  (registers the ids)
+from psdse_gym.cases.library import andes_case_files
 from psdse_gym.detailed_model import ESTIMATOR_MODELS
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.envs.registration import DETAILED_TASK_IDS
 from psdse_gym.envs.report_engine import STEP_INFO_KEYS
 from psdse_gym.envs.sampler import ModelError, ScenarioSampler
-from psdse_gym.errors import ActionError, ConfigError
+from psdse_gym.errors import ActionError, CaseError, ConfigError
 
 SEED = 5
 KUNDUR = "psdse_gym/Kundur-Clean-v1"
@@ -30,7 +31,15 @@ def test_check_env(choice):
     check_env(env.unwrapped, skip_render_check=True)
 
 
-@pytest.mark.parametrize("env_id", sorted(DETAILED_TASK_IDS))
+def _with_its_data(env_id: str):
+    """NPCC's ids need an installed ANDES (their data's source): slow, skipped without it."""
+    if "/NPCC-" not in env_id:
+        return env_id
+    skip = pytest.mark.skipif(andes_case_files("npcc") is None, reason="NPCC's data come from ANDES, not installed")
+    return pytest.param(env_id, marks=[pytest.mark.slow, skip])
+
+
+@pytest.mark.parametrize("env_id", [_with_its_data(env_id) for env_id in sorted(DETAILED_TASK_IDS)])
 def test_every_detailed_id_makes_resets_and_steps(env_id):
     env = gym.make(env_id, episode_length_s=0.1)
     obs, info = env.reset(seed=SEED)
@@ -160,3 +169,11 @@ def test_the_model_error_vector_env_is_the_scalar_env_per_seed():
         obs, _ = env.reset(seed=SEED + i)
         np.testing.assert_allclose(obs["z"], obs_v["z"][i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(env.unwrapped.engine.x_true[0], venv.unwrapped.engine.x_true[i], rtol=0, atol=1e-12)
+
+
+def test_npcc_without_andes_is_refused_by_name(monkeypatch):
+    import importlib.util
+
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None)
+    with pytest.raises(CaseError, match="case 'npcc' reads its data from an installed ANDES package"):
+        gym.make("psdse_gym/NPCC-Clean-v1")
