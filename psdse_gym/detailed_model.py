@@ -17,11 +17,14 @@ input``         are states that random-walk (`psdse_gym.dynamics.detailed.inputs
 The plant and the estimator run the same code (`psdse_gym.dynamics.detailed`); they differ in
 which records build it. f is the RK4 transition over one report with the network of the
 telemetered stage (`psdse_gym.dynamics.detailed.integrate.rk4_step`, the truth's step), h the
-PMU channels of the estimator's network (`psdse_gym.dynamics.detailed.measurement`).
+PMU channels of the estimator's network (`psdse_gym.dynamics.detailed.measurement`): the phasor
+channels from the sources E, the frequency and ROCOF channels (where the layout has them) from
+E and its derivatives along the model's own motion (`measure_frequency`).
 
 Jacobians by complex step
 -------------------------
-``F = df/dx`` and ``dE/dx`` (for ``dh/dx``) are complex-step derivatives (Squire & Trapp,
+``F = df/dx``, ``dE/dx`` (for the phasor rows of ``dh/dx``) and the frequency rows of ``dh/dx``
+are complex-step derivatives (Squire & Trapp,
 SIAM Review 40, 1998; Martins, Sturdza & Alonso, ACM TOMS 29, 2003): the N perturbed states
 ``x + i h e_k`` go through f as one batch of ``B N`` rows, and ``Im f(x + i h e_k) / h`` is
 column k. With ``h = 1e-30`` there is no subtraction, so the result is exact to rounding, not
@@ -48,10 +51,12 @@ from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
 from psdse_gym.dynamics.detailed.integrate import rk4_step
 from psdse_gym.dynamics.detailed.machines.gencls import GENCLS
 from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
+from psdse_gym.dynamics.detailed.measurement import measure_frequency
 from psdse_gym.dynamics.detailed.registry import model_class
 from psdse_gym.dynamics.detailed.system import DetailedSystem
 from psdse_gym.dynamics.state import state_error, wrap_angle
 from psdse_gym.errors import ConfigError
+from psdse_gym.measurements.config import FREQUENCY_KINDS
 from psdse_gym.measurements.layout import ChannelLayout
 from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources, measure_sources_jacobian
 from psdse_gym.model import StageSlots, checked_stages
@@ -188,6 +193,8 @@ class DetailedSystemModel(StageSlots):
         self.angle_index, self.speed_index = states.angle_index, states.speed_index
         self.layout = layout
         self.kinds = tuple(kind for kind, _ in layout.blocks)
+        self._phasor_kinds = tuple(kind for kind in self.kinds if kind not in FREQUENCY_KINDS)
+        self._frequency_kinds = tuple(kind for kind in self.kinds if kind in FREQUENCY_KINDS)
         self.n_machines, self.n_states, self.n_channels = n, big_n, m
         self.n_stages, self.batch_size = s, b
         self.report_interval_s = float(report_interval_s)
@@ -298,7 +305,18 @@ class DetailedSystemModel(StageSlots):
     def h(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
         """Noise-free measurements of the states ``x`` in ``stage``, ``(B, [K,] m)``."""
         stage = self._stage_rows(x, stage)
-        return measure_sources(self.sources(x), self._mats(x, stage), self.kinds)
+        z = measure_sources(self.sources(x), self._mats(x, stage), self._phasor_kinds)
+        if not self._frequency_kinds:
+            return z
+        k = 1 if x.ndim == 2 else x.shape[1]
+        frequency = self._frequency(x.reshape(-1, self.n_states), stage, k)
+        return np.concatenate([z, frequency.reshape(*x.shape[:-1], -1)], axis=-1)
+
+    def _frequency(self, x: NDArray, stage: NDArray[np.int64], repeat: int) -> NDArray:
+        """The frequency channels of ``x (B repeat, N)``, each episode's row repeated ``repeat`` times."""
+        v_pmu = self.mats.v_pmu[np.arange(self.batch_size), stage]
+        v_pmu = np.repeat(v_pmu, repeat, axis=0) if repeat > 1 else v_pmu
+        return measure_frequency(self.system, x, self._factors(stage, repeat), v_pmu, "rocof" in self._frequency_kinds)
 
     def h_jacobian(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
         """dh/dx ``(B, m, N)`` for ``x (B, N)``: the chain rule through E, with dE/dx by complex step."""
@@ -309,7 +327,11 @@ class DetailedSystemModel(StageSlots):
         e_re, e_im = e_re.reshape(b, big_n, -1), e_im.reshape(b, big_n, -1)
         e = e_re[:, 0].real + 1j * e_im[:, 0].real
         de = np.swapaxes(e_re.imag + 1j * e_im.imag, 1, 2) / COMPLEX_STEP  # (B, n, N)
-        return measure_sources_jacobian(e, de, self._mats(x, stage), self.kinds)
+        jac = measure_sources_jacobian(e, de, self._mats(x, stage), self._phasor_kinds)
+        if not self._frequency_kinds:
+            return jac
+        frequency = self._frequency(probe, stage, big_n).imag.reshape(b, big_n, -1) / COMPLEX_STEP
+        return np.concatenate([jac, np.swapaxes(frequency, 1, 2)], axis=-2)
 
     # ------------------------------------------------------- residuals
     def residual_z(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:

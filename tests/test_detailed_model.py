@@ -35,12 +35,14 @@ from psdse_gym.measurements.phasors import measure_sources
 FD_STEP = 1e-6
 #: The Jacobians must equal central differences to this, relative to the largest entry.
 JACOBIAN_RTOL = 1e-8
+#: Step of the fourth-order differences of the frequency rows (truncation h^4, rounding 1e-9 / h).
+FREQUENCY_FD_STEP = 3e-3
 SEED = 3
 
 
-def _env(env_id: str, choice: str, **kwargs):
-    env = gym.make(env_id, estimator_model=choice, episode_length_s=2.0, **kwargs)
-    env.reset(seed=SEED)
+def _env(env_id: str, choice: str, options=None, **kwargs):
+    env = gym.make(env_id, estimator_model=choice, **{"episode_length_s": 2.0, **kwargs})
+    env.reset(seed=SEED, options=options)
     return env.unwrapped
 
 
@@ -76,6 +78,48 @@ def test_jacobians_equal_central_differences(env_id, choice):
     assert np.abs(jac_h - fd_h).max() <= JACOBIAN_RTOL * np.abs(jac_h).max()
     np.testing.assert_allclose(fx, model.f(x, stage), rtol=0, atol=1e-13)
     assert np.abs(jac_f).max() > 1 and np.abs(jac_h).max() > 0.1  # not vacuous
+
+
+def _central4(fun, x, eps):
+    """Fourth-order central differences: the frequency rows' reference (the ROCOF holds an inner
+    central difference in time, whose rounding a second-order step of 1e-6 would amplify)."""
+    n = x.shape[-1]
+    unit = np.eye(n)
+    return np.stack([(fun(x - 2 * eps * unit[k]) - 8 * fun(x - eps * unit[k]) + 8 * fun(x + eps * unit[k])
+                      - fun(x + 2 * eps * unit[k])) / (12 * eps) for k in range(n)], -1)
+
+
+@pytest.mark.parametrize("choice", ["exact", "two-axis", "classical"])
+def test_the_jacobian_with_frequency_channels_equals_central_differences(choice):
+    model, x, stage = _perturbed(_env("psdse_gym/Kundur-Clean-v1", choice, frequency=True))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", np.exceptions.ComplexWarning)
+        jac_h = model.h_jacobian(x, stage)
+    fd_h = _central4(lambda z: model.h(z, stage), x, FREQUENCY_FD_STEP)
+    assert np.abs(jac_h - fd_h).max() <= JACOBIAN_RTOL * np.abs(jac_h).max()
+    rocof = jac_h[0, model.layout.block("rocof")]
+    assert np.abs(rocof).max() > 1.0  # not vacuous
+
+
+def test_frequency_and_rocof_are_the_bus_angles_rates():
+    """Against the truth's own bus angles at 2000 reports/s: their central differences in time
+    equal the frequency channel, and the frequency's the ROCOF channel (to the differences'
+    error, of order (0.5 ms)^2 times the third derivative), between switchings."""
+    env = _env("psdse_gym/Kundur-Clean-v1", "exact", frequency=True, pmu=PMUConfig(rate_hz=2000),
+               substeps_per_report=1, process_noise_pu=0.0, episode_length_s=0.4,
+               options={"scenario": Scenario.fault_and_trip(8, (8, 9), t_fault_s=0.05)})
+    engine = env.engine
+    model, x, stage = engine._model_stages, engine.x_true[0], engine.true_stage[0]
+    z = np.concatenate([model.h(x[k : k + 1], stage[k : k + 1]) for k in range(len(stage))])
+    layout = model.layout
+    angle = np.unwrap(z[:, layout.block("va")], axis=0)
+    freq, rocof = z[:, layout.block("freq")], z[:, layout.block("rocof")]
+    dt = 1.0 / 2000
+    k = np.arange(2, len(stage) - 2)
+    k = k[stage[k - 2] == stage[k + 2]]
+    assert len(np.unique(stage)) == 3 and np.abs(freq).max() > 0.1 and np.abs(rocof).max() > 1.0
+    np.testing.assert_allclose((angle[k + 1] - angle[k - 1]) / (2 * dt) / (2 * np.pi), freq[k], rtol=0, atol=1e-4)
+    np.testing.assert_allclose((freq[k + 1] - freq[k - 1]) / (2 * dt), rocof[k], rtol=0, atol=2e-3)
 
 
 def test_the_exact_model_is_the_plant_over_every_report():

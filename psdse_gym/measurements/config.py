@@ -4,7 +4,7 @@ Defaults follow the paper (Bhusal & Gautam 2020): a PMU at every bus reporting t
 voltage magnitude and angle, plus the terminal P and Q of every generator, 60 reports/s,
 Gaussian noise with sigma = 1e-2 on every channel (pu for magnitudes and powers, rad for
 angles). `PMUConfig.from_tve` derives the sigmas from an IEEE C37.118.1 total-vector-error
-budget instead.
+budget instead. `FrequencyChannels` adds each PMU's frequency and ROCOF (the detailed envs).
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ from psdse_gym.validation import bus_number, choice, describe, known_names, real
 CHANNEL_KINDS = ("p_gen", "q_gen", "vm", "va", "i_mag", "i_ang")
 #: Kinds whose residuals are angles (wrapped to (-pi, pi]).
 ANGLE_KINDS = ("va", "i_ang")
+#: Each PMU's frequency deviation from nominal (Hz) and its rate of change (Hz/s): after the
+#: `CHANNEL_KINDS` blocks, where `FrequencyChannels` asks for them (the detailed envs only).
+FREQUENCY_KINDS = ("freq", "rocof")
 #: Reporting rates allowed by IEEE C37.118.1 for 50/60 Hz systems that we support, and 2000: not
 #: a PMU rate, but the 0.5 ms step at which the seed paper's code "measured" (its setting is
 #: reproduced by ``scripts/reproduce_paper.py --settings paper-code``).
@@ -185,6 +188,64 @@ class PMUConfig:
     def with_(self, **changes: object) -> PMUConfig:
         """A copy with some fields changed."""
         return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class FrequencyChannels:
+    """Each PMU bus's frequency and ROCOF channels, as a PMU computes them from its voltage phasor.
+
+    The frequency channel is the bus voltage angle's rate of change, ``(1 / 2 pi) d theta / dt``
+    (Hz, the deviation from nominal), the ROCOF channel its derivative (Hz/s): what a PMU's
+    frequency and ROCOF estimate (IEEE C37.118.1-2011, 4.2: the derivatives of the phasor's
+    angle). The truth's values are the exact derivatives along the plant's motion at the
+    report's instant, between the network's switchings (at a switching a real PMU's estimate
+    spikes over its window; these channels hold the post-switching value); the estimator's h
+    computes them from its own model the same way.
+
+    Attributes
+    ----------
+    freq_sigma_hz, rocof_sigma_hz_s
+        Noise standard deviations. Defaults: IEEE C37.118.1-2011's limits under a frequency
+        ramp (the dynamic test nearest to an electromechanical swing), FE 0.01 Hz and RFE
+        0.1 Hz/s, read as 3-sigma bounds as `PMUConfig.from_tve` reads the TVE.
+    rocof
+        Report the ROCOF channels too (default True); False: the frequency channels only.
+    """
+
+    freq_sigma_hz: float = 0.01 / 3.0
+    rocof_sigma_hz_s: float = 0.1 / 3.0
+    rocof: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("freq_sigma_hz", "rocof_sigma_hz_s"):
+            real(f"FrequencyChannels.{name}", getattr(self, name), MeasurementError, low=0.0, low_open=True)
+        if not isinstance(self.rocof, (bool, np.bool_)):
+            raise MeasurementError(f"FrequencyChannels.rocof must be True or False, got {describe(self.rocof)}")
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """The channel kinds reported, in order (`FREQUENCY_KINDS`)."""
+        return FREQUENCY_KINDS if self.rocof else FREQUENCY_KINDS[:1]
+
+    def sigma(self, kind: str) -> float:
+        return {"freq": self.freq_sigma_hz, "rocof": self.rocof_sigma_hz_s}[kind]
+
+    @classmethod
+    def parse(cls, value: Any) -> FrequencyChannels | None:
+        """``value`` as a `FrequencyChannels` or None: True gives the defaults, a dict its fields,
+        False or None no frequency channels; `MeasurementError` names anything else."""
+        if value is None or value is False:
+            return None
+        if value is True:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, Mapping):
+            _check_keys("FrequencyChannels", value, tuple(f.name for f in fields(cls)))
+            return cls(**value)
+        raise MeasurementError(
+            f"frequency must be a FrequencyChannels, a dict of its fields, True/False or None, got {describe(value)}"
+        )
 
 
 _NOISE_FIELDS = tuple(f.name for f in fields(NoiseStd))

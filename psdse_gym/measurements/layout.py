@@ -9,8 +9,11 @@ P_G, Q_G, V, theta)::
     va     (n_pmu)  voltage angle at each PMU bus, rad (synchronous frame)
     i_mag  (n_ib)   magnitude of the current leaving a PMU bus on each of its branches, pu
     i_ang  (n_ib)   its angle, rad
+    freq   (n_pmu)  frequency deviation from nominal at each PMU bus, Hz (`FrequencyChannels`)
+    rocof  (n_pmu)  its rate of change, Hz/s
 
-Only the kinds listed in `PMUConfig.channels` are present.
+Only the kinds listed in `PMUConfig.channels` are present, and ``freq`` / ``rocof`` where a
+`FrequencyChannels` is given (the detailed envs), always last.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from numpy.typing import NDArray
 
 from psdse_gym.cases import Case
 from psdse_gym.errors import CaseError, MeasurementError
-from psdse_gym.measurements.config import ANGLE_KINDS, CHANNEL_KINDS, PMUConfig
+from psdse_gym.measurements.config import ANGLE_KINDS, CHANNEL_KINDS, FREQUENCY_KINDS, FrequencyChannels, PMUConfig
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,8 +84,8 @@ def pmu_buses(case: Case, config: PMUConfig) -> NDArray[np.int64]:
         raise MeasurementError(f"PMU placement: {exc}") from None
 
 
-def build_layout(case: Case, config: PMUConfig) -> ChannelLayout:
-    """The channel layout of ``config`` on ``case``."""
+def build_layout(case: Case, config: PMUConfig, frequency: FrequencyChannels | None = None) -> ChannelLayout:
+    """The channel layout of ``config`` on ``case``, with ``frequency``'s channels last if given."""
     pmu_bus = pmu_buses(case, config)
     has_pmu = np.zeros(case.n_bus, dtype=bool)
     has_pmu[pmu_bus] = True
@@ -109,18 +112,20 @@ def build_layout(case: Case, config: PMUConfig) -> ChannelLayout:
         "va": [f"Va@{bus_ids[p]}" for p in pmu_bus],
         "i_mag": [f"Imag@{lab}" for lab in branch_labels],
         "i_ang": [f"Iang@{lab}" for lab in branch_labels],
+        "freq": [f"dF@{bus_ids[p]}" for p in pmu_bus],
+        "rocof": [f"ROCOF@{bus_ids[p]}" for p in pmu_bus],
     }
+    kinds = [kind for kind in CHANNEL_KINDS if kind in config.channels]
+    kinds += list(frequency.kinds) if frequency is not None else []
     blocks, names, sigma, is_angle = [], [], [], []
     start = 0
-    for kind in CHANNEL_KINDS:
-        if kind not in config.channels:
-            continue
+    for kind in kinds:
         count = len(labels[kind])
         if count == 0:
             raise MeasurementError(f"channel kind {kind!r} has no channel under placement {config.placement!r}")
         blocks.append((kind, slice(start, start + count)))
         names += labels[kind]
-        sigma += [config.noise_std.of(kind)] * count
+        sigma += [frequency.sigma(kind) if kind in FREQUENCY_KINDS else config.noise_std.of(kind)] * count
         is_angle += [kind in ANGLE_KINDS] * count
         start += count
     return ChannelLayout(

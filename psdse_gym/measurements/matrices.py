@@ -42,7 +42,7 @@ def measurement_matrices(
         ok = np.ones(layout.n_channels, dtype=bool)
         bolted = config.bolted
         for kind, block in layout.blocks:
-            if kind == "va":
+            if kind in ("va", "freq", "rocof"):  # no angle at a bolted fault, so no frequency
                 ok[block] = ~bolted[layout.pmu_bus]
             elif kind in ("i_mag", "i_ang"):
                 ok[block] = closed

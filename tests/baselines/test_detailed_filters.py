@@ -52,3 +52,16 @@ def test_the_ekfs_estimate_is_the_ukfs_equal():
     ekf, ukf = result.estimators["ekf"], result.estimators["ukf"]
     assert abs(ekf.rmse_delta_deg / ukf.rmse_delta_deg - 1.0) < 0.2
     assert abs(ekf.rmse_omega_rad_s / ukf.rmse_omega_rad_s - 1.0) < 0.2
+
+
+@pytest.mark.slow
+def test_frequency_channels_sharpen_the_speed_estimate():
+    """A PMU's frequency is the bus angle's rate: with it the filters pin the speeds down far
+    better (they measure about a third of the Δω error without it on Kundur-Clean)."""
+    kwargs = {"episodes": 4, "seed": SEED, **SHORT}
+    without = evaluate(KUNDUR, ["ekf", "ukf"], **kwargs).estimators
+    with_frequency = evaluate(KUNDUR, ["ekf", "ukf"], frequency=True, **kwargs).estimators
+    for name in ("ekf", "ukf"):
+        assert with_frequency[name].rmse_omega_rad_s < 0.6 * without[name].rmse_omega_rad_s, name
+        assert with_frequency[name].rmse_delta_deg < without[name].rmse_delta_deg, name
+        assert with_frequency[name].divergence_rate == 0.0

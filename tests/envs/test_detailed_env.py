@@ -15,7 +15,7 @@ from psdse_gym.dynamics.events import Scenario
 from psdse_gym.envs.registration import DETAILED_TASK_IDS
 from psdse_gym.envs.report_engine import STEP_INFO_KEYS
 from psdse_gym.envs.sampler import ModelError, ScenarioSampler
-from psdse_gym.errors import ActionError, CaseError, ConfigError
+from psdse_gym.errors import ActionError, CaseError, ConfigError, MeasurementError
 
 SEED = 5
 KUNDUR = "psdse_gym/Kundur-Clean-v1"
@@ -76,12 +76,13 @@ def test_the_truth_scores_zero_and_the_episode_end_tells_each_kind(choice):
     assert step_info["true_states"].shape == (engine.n_reports, engine.n_states) and kinds
 
 
-def test_the_vector_env_is_the_scalar_env_per_seed():
+@pytest.mark.parametrize("kwargs", [{}, {"frequency": True}])
+def test_the_vector_env_is_the_scalar_env_per_seed(kwargs):
     """To rounding: a batch pads every episode's stage factors to the widest (zero columns)."""
-    venv = gym.make_vec(KUNDUR, num_envs=2, vectorization_mode="vector_entry_point", episode_length_s=0.5)
+    venv = gym.make_vec(KUNDUR, num_envs=2, vectorization_mode="vector_entry_point", episode_length_s=0.5, **kwargs)
     obs_v, info_v = venv.reset(seed=SEED)
     for i in range(2):
-        env = gym.make(KUNDUR, episode_length_s=0.5)
+        env = gym.make(KUNDUR, episode_length_s=0.5, **kwargs)
         obs, info = env.reset(seed=SEED + i)
         np.testing.assert_allclose(obs["z"], obs_v["z"][i], rtol=0, atol=1e-12)
         np.testing.assert_array_equal(info["prior_mean"], info_v["prior_mean"][i])
@@ -123,6 +124,39 @@ def test_an_action_of_the_wrong_size_names_the_estimator_model():
 def test_bad_arguments_are_refused_at_make(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         gym.make(KUNDUR, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "frequency, match",
+    [
+        ("yes", r"frequency must be a FrequencyChannels, a dict of its fields, True/False or None, got 'yes' \(str\)"),
+        ({"freq_sigma_hz": 0.0}, r"FrequencyChannels.freq_sigma_hz must be a finite number > 0"),
+        ({"sigma": 0.1}, "unknown FrequencyChannels field 'sigma'"),
+        ({"rocof": "no"}, "FrequencyChannels.rocof must be True or False"),
+    ],
+)
+def test_bad_frequency_channels_are_refused_at_make(frequency, match):
+    with pytest.raises(MeasurementError, match=match):
+        gym.make(KUNDUR, frequency=frequency)
+
+
+def test_frequency_channels_follow_the_phasors_and_vanish_at_a_bolted_fault():
+    env = gym.make(KUNDUR, episode_length_s=0.5, frequency={"rocof": True})
+    check_env(env.unwrapped, skip_render_check=True)
+    env.reset(seed=SEED, options={"scenario": Scenario.fault_and_trip(8, (8, 9), t_fault_s=0.1)})
+    engine = env.unwrapped.engine
+    layout = engine.layout
+    assert [kind for kind, _ in layout.blocks][-2:] == ["freq", "rocof"]
+    freq, rocof = layout.block("freq"), layout.block("rocof")
+    assert layout.names[freq.start].startswith("dF@") and not layout.is_angle[freq].any()
+    np.testing.assert_allclose(layout.sigma[freq], 0.01 / 3)
+    np.testing.assert_allclose(layout.sigma[rocof], 0.1 / 3)
+    faulted = list(layout.names).index("dF@8")
+    during = engine.true_stage[0] == 1
+    assert during.any() and not engine.mask[0, during, faulted].any() and engine.mask[0, ~during, faulted].all()
+    assert np.isfinite(engine.z_obs[0]).all()
+    only_frequency = gym.make(KUNDUR, episode_length_s=0.5, frequency={"rocof": False}).unwrapped.engine.layout
+    assert [kind for kind, _ in only_frequency.blocks][-1] == "freq" and only_frequency.n_channels == rocof.start
 
 
 def test_a_load_scale_other_than_one_is_refused_at_reset():

@@ -185,7 +185,12 @@ class MachineComponent(Component):
 
     @classmethod
     def source_dq(cls, p, x: NDArray, refs: Mapping[str, NDArray]) -> tuple[NDArray, NDArray]:
-        """The source ``(e_d, e_q)`` behind the stator impedance, each ``(B, U)``, pu."""
+        """The source ``(e_d, e_q)`` behind the stator impedance, each ``(B, U)``, pu.
+
+        Affine in the states (a fixed combination of fluxes or EMFs, or a constant): the rates of
+        the sources along the motion (`DetailedSystem.source_motion`, the PMU's frequency) are its
+        linear part applied to dx/dt.
+        """
         raise NotImplementedError
 
     @classmethod

@@ -73,6 +73,10 @@ logger = logging.getLogger(__name__)
 #: `build_detailed_system` warns when some |dx/dt| at the initial state exceeds this (per s).
 INIT_RESIDUAL_WARN = 1e-8
 
+#: Time step (s) of `DetailedSystem.state_rates`'s central difference for d2x/dt2: small against
+#: the fastest time constant kept (about 10 ms), large enough that rounding stays near 1e-11 of f.
+RATE_STEP_S = 1e-5
+
 #: The kinds of state (`StateLayout.kinds`): every machine model's first two states are its rotor
 #: angle and speed, its others ``"machine"``; a control's states are of its kind.
 STATE_KINDS = ("angle", "speed", "machine", "stabilizer", "exciter", "governor")
@@ -302,6 +306,69 @@ class DetailedSystem:
         delta, omega = np.concatenate(delta, axis=1), np.concatenate(omega, axis=1)
         s, c = np.sin(delta), np.cos(delta)
         return e_d * s + e_q * c, e_q * s - e_d * c, s, c, omega
+
+    def source_motion(self, x: NDArray, x_dot: NDArray, x_ddot: NDArray | None = None) -> tuple[NDArray, ...]:
+        """The sources E of `source_phasors` and their time derivatives along the motion ``x_dot``
+        (and ``x_ddot``): ``(E_re, E_im, dE_re/dt, dE_im/dt[, d2E_re/dt2, d2E_im/dt2])``, ``(B, n)``
+        each, generator order.
+
+        ``E = u exp(j (delta - pi/2))`` with ``u = e_d + j e_q`` affine in the machine's states
+        (every machine's `source_dq` is), so ``du/dt`` is the linear part of `source_dq` applied
+        to ``x_dot``, and ``dE/dt = (du/dt) r + j (d delta/dt) E``, ``d2E/dt2 = (d2u/dt2) r +
+        2 j (d delta/dt)(du/dt) r + (j d2delta/dt2 - (d delta/dt)^2) E`` with ``r = exp(j (delta
+        - pi/2))``. Real arithmetic only, so a complex step passes through (as `source_phasors`).
+        """
+        parts: list[list[NDArray]] = [[] for _ in range(9)]  # delta, e_d, e_q, their rates, second rates
+        rates = [x_dot] if x_ddot is None else [x_dot, x_ddot]
+        for block in self.blocks:
+            if block.kind != "machine":
+                continue
+            xb = block.states(x)
+            zero = block.model.source_dq(block.params, np.zeros_like(xb), block.refs)
+            values = [xb[..., 0], *block.model.source_dq(block.params, xb, block.refs)]
+            for rate in rates:
+                rb = block.states(rate)
+                lin_d, lin_q = block.model.source_dq(block.params, rb, block.refs)
+                values += [rb[..., 0], lin_d - zero[0], lin_q - zero[1]]
+            for part, value in zip(parts, values):
+                part.append(value)
+        delta, e_d, e_q, delta_dot, ed_dot, eq_dot, *second = [np.concatenate(p, axis=1) for p in parts if p]
+        s, c = np.sin(delta), np.cos(delta)
+
+        def rotated(a_d: NDArray, a_q: NDArray) -> tuple[NDArray, NDArray]:  # (a_d + j a_q) r
+            return a_d * s + a_q * c, a_q * s - a_d * c
+
+        e_re, e_im = rotated(e_d, e_q)
+        u_re, u_im = rotated(ed_dot, eq_dot)
+        out = [e_re, e_im, u_re - delta_dot * e_im, u_im + delta_dot * e_re]
+        if second:
+            delta_ddot, ed_ddot, eq_ddot = second
+            a_re, a_im = rotated(ed_ddot, eq_ddot)
+            w2 = delta_dot**2
+            out += [a_re - 2.0 * delta_dot * u_im - delta_ddot * e_im - w2 * e_re,
+                    a_im + 2.0 * delta_dot * u_re + delta_ddot * e_re - w2 * e_im]
+        order = self._generator_order
+        return tuple(v[:, order] for v in out)
+
+    def state_rates(
+        self, x: NDArray, factors: tuple[NDArray, NDArray], p_mech_offset_pu: NDArray | None = None,
+        second: bool = False,
+    ) -> tuple[NDArray, NDArray | None]:
+        """``(dx/dt, d2x/dt2)`` at ``x (B, N)``; the second only with ``second`` (else None).
+
+        ``d2x/dt2 = (df/dx) dx/dt`` is the central difference of the derivative along the motion,
+        ``(f(x + eps dx/dt) - f(x - eps dx/dt)) / (2 eps)`` with ``eps`` = `RATE_STEP_S`: the
+        states eps seconds ahead and behind on the tangent (an error of order eps^2 times the
+        third derivative). A central difference, not a complex step, so that a complex step
+        (the measurement Jacobian) still passes through it.
+        """
+        x_dot = self.derivative(x, factors, p_mech_offset_pu)
+        if not second:
+            return x_dot, None
+        step = RATE_STEP_S * x_dot
+        ahead = self.derivative(x + step, factors, p_mech_offset_pu)
+        behind = self.derivative(x - step, factors, p_mech_offset_pu)
+        return x_dot, (ahead - behind) / (2.0 * RATE_STEP_S)
 
     def source_phasors(self, x: NDArray) -> tuple[NDArray, NDArray]:
         """Real and imaginary parts of each machine's source ``E = (e_d + j e_q) exp(j (delta - pi/2))``

@@ -17,6 +17,7 @@ from psdse_gym.detailed_model import ESTIMATOR_MODELS
 from psdse_gym.envs.config import EnvConfig
 from psdse_gym.envs.sampler import FixedScenario, ScenarioSampler
 from psdse_gym.errors import ConfigError
+from psdse_gym.measurements.config import FrequencyChannels
 from psdse_gym.validation import describe, real
 
 #: The detailed envs run at the case's operating point: the sampler draws the disturbance only.
@@ -41,11 +42,15 @@ class DetailedEnvConfig(EnvConfig):
         speed (EMFs, fluxes, exciter and governor states; pu on the machine base). The angles'
         and speeds' are ``prior_std`` and ``reward_scale`` as in the classical envs (rad, rad/s;
         the speeds, held in pu, are scaled by ``1 / omega_s``).
+    frequency
+        Each PMU's frequency and ROCOF channels after the phasor channels
+        (`psdse_gym.measurements.config.FrequencyChannels`), or None (default) for none.
     """
 
     estimator_model: str = "exact"
     state_prior_std_pu: float = 0.01
     state_reward_scale_pu: float = 0.01
+    frequency: FrequencyChannels | None = None
 
     @classmethod
     def build(
@@ -55,6 +60,7 @@ class DetailedEnvConfig(EnvConfig):
         state_prior_std_pu: float = 0.01,
         state_reward_scale_pu: float = 0.01,
         sampler: ScenarioSampler | FixedScenario | None = None,
+        frequency: FrequencyChannels | dict | bool | None = None,
         **kwargs: Any,
     ) -> DetailedEnvConfig:
         """Check the arguments; `ConfigError` names a bad one (see `EnvConfig.build` for the shared ones)."""
@@ -86,4 +92,5 @@ class DetailedEnvConfig(EnvConfig):
             state_reward_scale_pu=real(
                 "state_reward_scale_pu", state_reward_scale_pu, ConfigError, low=0.0, low_open=True
             ),
+            frequency=FrequencyChannels.parse(frequency),
         )

@@ -38,7 +38,7 @@ from psdse_gym.cases import Case
 from psdse_gym.detailed_model import NOT_THE_PLANTS, DetailedSystemModel, estimator_records
 from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
 from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator
-from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices
+from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices, measure_frequency
 from psdse_gym.dynamics.detailed.system import STATE_KINDS, DetailedSystem, build_detailed_system
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
@@ -46,6 +46,7 @@ from psdse_gym.envs.detailed.config import DetailedEnvConfig
 from psdse_gym.envs.report_engine import Z_BOUND, ReportEngine
 from psdse_gym.errors import CaseError, ConfigError, PowerFlowError, ScenarioError, SimulationError
 from psdse_gym.grid.powerflow import PowerFlowResult, solve_power_flow
+from psdse_gym.measurements.config import FREQUENCY_KINDS
 from psdse_gym.measurements.layout import build_layout
 from psdse_gym.measurements.noise import draw_episode_errors
 from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources
@@ -76,7 +77,7 @@ class DetailedEpisodeEngine(ReportEngine):
         self.config = config
         self.batch_size = int(batch_size)
         case = config.case
-        self.layout = build_layout(case, config.pmu)
+        self.layout = build_layout(case, config.pmu, config.frequency)
         self.n_channels = self.layout.n_channels
         self.n_reports = config.n_reports
         self.t_s = np.arange(self.n_reports + 1) / config.pmu.rate_hz
@@ -263,7 +264,8 @@ class DetailedEpisodeEngine(ReportEngine):
             self._model_stages.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=s_max - 1)
             self.model.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=0)
             stage = plant.stages_at(self.t_s)[0]
-            z_true = _measure_episode(plant, x_plant[i], truth_mats, stage, kinds, self.layout.n_channels)
+            offset = draw.power_noise_pu[:, plant.machine_order] / plant.mbase_ratio  # as the truth ran
+            z_true = _measure_episode(plant, x_plant[i], truth_mats, stage, kinds, self.layout.n_channels, offset)
             delivered = errors.delivered & truth_available[stage]
             z = np.clip(z_true + errors.additive, -Z_BOUND, Z_BOUND)
             self.z_obs[row] = np.where(delivered, z, 0.0)
@@ -316,14 +318,30 @@ def _pad(a: NDArray, n_stages: int) -> NDArray:
 
 
 def _measure_episode(
-    plant: DetailedSystem, x: NDArray, mats: MeasurementMatrices, stage: NDArray[np.int64], kinds, m: int
+    plant: DetailedSystem, x: NDArray, mats: MeasurementMatrices, stage: NDArray[np.int64], kinds, m: int,
+    power_offset_pu: NDArray,
 ) -> NDArray[np.float64]:
-    """True measurements ``(T, m)`` of one episode's states ``x (T, N)`` with the stage of each report."""
+    """True measurements ``(T, m)`` of one episode's states ``x (T, N)`` with the stage of each report.
+
+    The frequency channels differentiate along the plant's motion at each report with the
+    mechanical-power offset in force then (``power_offset_pu (T-1, n)``, internal order, one per
+    report interval; the last report keeps the last interval's).
+    """
     e_re, e_im = plant.source_phasors(x)
     e = e_re + 1j * e_im
+    phasor_kinds = tuple(k for k in kinds if k not in FREQUENCY_KINDS)
+    frequency_kinds = tuple(k for k in kinds if k in FREQUENCY_KINDS)
     z = np.empty((len(stage), m))
+    width = m - len(frequency_kinds) * mats.v_pmu.shape[1]
+    interval = np.minimum(np.arange(len(stage)), len(power_offset_pu) - 1)
     for s in np.unique(stage):
         at = np.flatnonzero(stage == s)
-        z[at] = measure_sources(e[at], mats.take((int(s),)), kinds)
+        z[at, :width] = measure_sources(e[at], mats.take((int(s),)), phasor_kinds)
+        if frequency_kinds:
+            factors = tuple(np.repeat(f, len(at), axis=0) for f in plant.network.stage_factors(np.array([s])))
+            v_pmu = np.repeat(mats.v_pmu[s][None], len(at), axis=0)
+            z[at, width:] = measure_frequency(
+                plant, x[at], factors, v_pmu, "rocof" in frequency_kinds, power_offset_pu[interval[at]]
+            )
     return z
 
