@@ -159,6 +159,10 @@ class DetailedSystemModel(StageSlots):
         `MeasurementMatrices` with leading ``(B, S)``; ``(B, S, m)`` channels that exist.
     revealed_stages
         ``(B,)`` the highest stage slot of each episode the telemetry has shown so far.
+    candidates, candidate_labels
+        Without stage telemetry: a model of the same episodes whose stage slots are the
+        candidate networks, all revealed (`psdse_gym.envs.detailed.candidates`), and their
+        labels; None and ``()`` otherwise.
     prior_mean, prior_cov, process_noise_cov
         ``(B, N)``, ``(B, N, N)``, ``(B, N, N)``.
     measurement_noise_var
@@ -210,6 +214,8 @@ class DetailedSystemModel(StageSlots):
         )
         self.available = np.ones((b, s, m), dtype=bool)
         self.revealed_stages = np.zeros(b, dtype=np.int64)
+        self.candidates: DetailedSystemModel | None = None
+        self.candidate_labels: tuple[str, ...] = ()
         self.prior_mean = np.broadcast_to(system.x0[0], (b, big_n)).copy()
         self.prior_cov = np.tile(np.eye(big_n), (b, 1, 1))
         q = held_power_noise_cov(system, self.dt_s, self.substeps_per_report, process_noise_pu)
@@ -256,6 +262,7 @@ class DetailedSystemModel(StageSlots):
         for name in self.EPISODE_FIELDS:
             value = getattr(self, name)
             setattr(out, name, value.take((rows,)) if isinstance(value, MeasurementMatrices) else value[rows])
+        out.candidates = None if self.candidates is None else self.candidates.take(rows)
         out.batch_size = int(out.prior_mean.shape[0])
         return out
 

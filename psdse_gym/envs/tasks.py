@@ -105,9 +105,9 @@ TASKS: dict[str, Task] = {
 #: env only where ANDES is installed.
 DETAILED_SYSTEMS = {"Kundur": "kundur", "NewEngland39Detailed": "ieee39_detailed", "NPCC": "npcc"}
 
-#: The tasks the detailed envs offer (UnknownSwitching needs candidate networks there, which they
-#: do not have yet). ModelError perturbs the machine records too: H, D, and every reactance with x'_d.
-DETAILED_TASK_NAMES = ("Clean", "LowRate", "Sparse", "Dropout", "BadData", "ModelError", "HeavyTail")
+#: The tasks the detailed envs offer: all of them. ModelError perturbs the machine records too (H,
+#: D, and every reactance with x'_d); UnknownSwitching's candidates are the estimator model's network.
+DETAILED_TASK_NAMES = tuple(TASKS)
 
 
 def detailed_task_kwargs(task: Task) -> dict[str, Any]:

@@ -115,7 +115,6 @@ def test_an_action_of_the_wrong_size_names_the_estimator_model():
     "kwargs, match",
     [
         ({"estimator_model": "fifth-order"}, "estimator_model must be one of"),
-        ({"stage_telemetry": False}, "stage_telemetry must be True"),
         ({"sampler": ScenarioSampler()}, r"load_scale_range must be \(1.0, 1.0\)"),
         ({"state_prior_std_pu": 0.0}, "state_prior_std_pu"),
         ({"case": "wscc9"}, "has no dynamic records"),
@@ -211,3 +210,22 @@ def test_npcc_without_andes_is_refused_by_name(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None)
     with pytest.raises(CaseError, match="case 'npcc' reads its data from an installed ANDES package"):
         gym.make("psdse_gym/NPCC-Clean-v1")
+
+
+def test_without_stage_telemetry_the_model_offers_the_candidate_networks_and_never_the_stage():
+    env = gym.make("psdse_gym/Kundur-UnknownSwitching-v1", episode_length_s=0.5)
+    obs, info = env.reset(seed=SEED, options={"scenario": Scenario.fault_and_trip(8, (8, 9), t_fault_s=0.1)})
+    engine, model = env.unwrapped.engine, env.unwrapped.model
+    for _ in range(engine.n_reports):
+        assert obs["stage"] == 0
+        obs, *_ = env.step(info["prior_mean"])
+    assert len(np.unique(engine.true_stage[0])) == 3 and model.revealed_stages[0] == 0
+    assert engine.mask[0].all()  # no channel is flagged missing by the topology: that would tell the switch
+    candidates, labels = model.candidates, model.candidate_labels
+    assert labels[0] == "pre-disturbance" and candidates.revealed_stages[0] == len(labels) - 1
+    full = engine._model_stages  # the episode's own stages, which the estimator is not given
+    x = engine.x_true[:1, 10]
+    for stage, label in ((1, "bolted fault at bus 8"), (2, "line 8-9")):
+        slot = next(k for k, name in enumerate(labels) if name.startswith(label))
+        np.testing.assert_allclose(candidates.f(x, np.array([slot])), full.f(x, np.array([stage])), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(candidates.h(x, np.array([slot])), full.h(x, np.array([stage])), rtol=0, atol=1e-12)

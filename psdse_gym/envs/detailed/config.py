@@ -64,8 +64,6 @@ class DetailedEnvConfig(EnvConfig):
         **kwargs: Any,
     ) -> DetailedEnvConfig:
         """Check the arguments; `ConfigError` names a bad one (see `EnvConfig.build` for the shared ones)."""
-        if kwargs.get("stage_telemetry", True) is not True:
-            raise ConfigError("stage_telemetry must be True on the detailed envs (no candidate networks yet)")
         if sampler is None and kwargs.get("scenario") is None:
             sampler = nominal_sampler()
         if isinstance(sampler, ScenarioSampler) and tuple(sampler.load_scale_range) != NOMINAL_LOADING:

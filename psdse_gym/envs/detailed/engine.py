@@ -42,6 +42,8 @@ from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrice
 from psdse_gym.dynamics.detailed.system import STATE_KINDS, DetailedSystem, build_detailed_system
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
+from psdse_gym.envs.candidates import sampler_candidates
+from psdse_gym.envs.detailed.candidates import detailed_candidates
 from psdse_gym.envs.detailed.config import DetailedEnvConfig
 from psdse_gym.envs.report_engine import Z_BOUND, ReportEngine
 from psdse_gym.errors import CaseError, ConfigError, PowerFlowError, ScenarioError, SimulationError
@@ -100,12 +102,19 @@ class DetailedEpisodeEngine(ReportEngine):
         self._prior_std = self._per_kind(config.prior_std, config.state_prior_std_pu)
         self.model = self._new_model(model)
         self._model_stages = self._new_model(model)
+        self._candidates = None
+        if not config.stage_telemetry:
+            events = sampler_candidates(config.sampler, case)
+            self._candidates = detailed_candidates(case, self._power_flow, self._model_records, events, self.layout)
+            self.model.candidates = self._new_model(model, self._candidates.n_slots)
+            self.model.candidate_labels = self._candidates.labels
         self._allocate_slots()
 
-    def _new_model(self, system: DetailedSystem) -> DetailedSystemModel:
+    def _new_model(self, system: DetailedSystem, n_stages: int | None = None) -> DetailedSystemModel:
         cfg = self.config
         return DetailedSystemModel(
-            system, self.layout, cfg.max_stages, self.batch_size, cfg.pmu.report_interval_s, cfg.substeps_per_report,
+            system, self.layout, n_stages or cfg.max_stages, self.batch_size, cfg.pmu.report_interval_s,
+            cfg.substeps_per_report,
             cfg.process_noise_pu, noise_distribution=cfg.pmu.noise_distribution, student_t_dof=cfg.pmu.student_t_dof,
         )
 
@@ -263,17 +272,24 @@ class DetailedEpisodeEngine(ReportEngine):
             prior_cov = np.diag(self._prior_std**2)
             self._model_stages.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=s_max - 1)
             self.model.set_episode(row, factors, mats, available, prior_mean, prior_cov, revealed=0)
+            if self._candidates is not None:
+                c = self._candidates
+                self.model.candidates.set_episode(
+                    row, c.factors, c.mats, c.available, prior_mean, prior_cov, revealed=c.n_slots - 1
+                )
             stage = plant.stages_at(self.t_s)[0]
             offset = draw.power_noise_pu[:, plant.machine_order] / plant.mbase_ratio  # as the truth ran
             z_true = _measure_episode(plant, x_plant[i], truth_mats, stage, kinds, self.layout.n_channels, offset)
-            delivered = errors.delivered & truth_available[stage]
+            # Without stage telemetry no channel is flagged missing by the topology (that would
+            # tell the switch): a bolted-fault bus reports the values of a zero phasor, plus noise.
+            delivered = errors.delivered & (truth_available[stage] if cfg.stage_telemetry else True)
             z = np.clip(z_true + errors.additive, -Z_BOUND, Z_BOUND)
             self.z_obs[row] = np.where(delivered, z, 0.0)
             self.mask[row] = delivered
             self.x_true[row] = np.where(self.truth_index >= 0, x_plant[i][:, self.truth_index], np.nan)
             self.errors[row] = np.nan
             self.true_stage[row] = stage
-            self.stage[row] = stage
+            self.stage[row] = stage if cfg.stage_telemetry else 0
             self.phase[row] = plant.phase[0, stage]
             self.k[row] = 0
             self.scenarios[row] = draw.scenario

@@ -34,7 +34,9 @@ class DetailedDSEEnv(DSEEnv):
     ## Observation Space
 
     As `DSEEnv`: ``z`` (the PMU channels of ``model.layout.names``: terminal P, Q, bus voltage
-    phasors, [branch currents]), ``mask``, the telemetered ``stage`` and ``t_s``.
+    phasors, [branch currents], [each PMU bus's frequency deviation (Hz) and ROCOF (Hz/s) with
+    ``frequency``]), ``mask``, the telemetered ``stage`` (0 throughout without stage
+    telemetry) and ``t_s``.
 
     ## Rewards
 
@@ -72,7 +74,9 @@ class DetailedDSEEnv(DSEEnv):
     ``substeps_per_report``, ``process_noise_pu``, ``prior_std``, ``dtype``, ``reward_scale``,
     ``max_stages``, ``reveal_truth``, ``model_error`` (the plant's H, D, machine reactances and
     loads drawn per episode, `psdse_gym.cases.perturb_parameters`; the estimator model keeps the
-    case's data). Not available here: ``stage_telemetry=False``, rendering.
+    case's data), ``stage_telemetry`` (False: `model.candidates` holds the candidate networks,
+    `psdse_gym.envs.detailed.candidates`), ``frequency`` (each PMU's frequency and ROCOF,
+    `psdse_gym.measurements.config.FrequencyChannels`). Not available here: rendering.
 
     ## Version History
 
