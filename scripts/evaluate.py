@@ -36,7 +36,8 @@ from psdse_harness.cli import UsageError
 from psdse_harness.estimators import ESTIMATORS, estimator_applies, estimator_factory, resolve_estimators
 from psdse_harness.evaluate import evaluate
 from psdse_harness.sweep import SweepConfig
-from psdse_harness.units import SweepError
+from psdse_harness.units import SweepError, spec_digest
+from psdse_gym.envs.registration import canonical_env_kwargs
 
 
 @dataclass
@@ -63,7 +64,9 @@ class Args:
     episodes: int = field(default=20, metadata={"help": "episodes per estimator (episode j is seeded seed + j)"})
     seed: int = field(default=0, metadata={"help": "seed of episode 0"})
     batch_size: int = field(default=64, metadata={"help": "episodes run together in one vector env"})
-    name: str = field(default="", metadata={"help": "run name (default: from env, estimators, episodes, seed)"})
+    name: str = field(
+        default="", metadata={"help": "run name (default: env, estimators, episodes, seed, a digest of --env-kwargs)"}
+    )
     out_dir: str = field(default="runs", metadata={"help": "folder for run outputs"})
     env_kwargs: str = field(
         default="{}", metadata={"help": "extra env arguments as JSON, e.g. '{\"episode_length_s\": 2.0}'"}
@@ -115,6 +118,13 @@ def parse_args(argv: list[str] | None = None) -> Args:
     return Args(**vars(parser.parse_args(argv)))
 
 
+def default_run_name(env_id: str, estimators, episodes: int, seed: int, env_kwargs: dict) -> str:
+    """``<env>-<estimators>-<E>ep-seed<S>``, and ``-kw<digest>`` of the env kwargs when there are
+    any: runs of the same env with other kwargs get folders of their own."""
+    name = f"{env_id.split('/')[-1]}-{'-'.join(estimators)}-{episodes}ep-seed{seed}"
+    return f"{name}-kw{spec_digest(canonical_env_kwargs(env_kwargs))}" if env_kwargs else name
+
+
 def check_args(args: Args) -> tuple[dict, dict, str]:
     """Every argument checked before any work: ``(estimators, env kwargs, run name)``, or `UsageError`."""
     try:
@@ -135,7 +145,7 @@ def check_args(args: Args) -> tuple[dict, dict, str]:
             f"no checkpoint of {missing} was trained on {args.env} with these --env-kwargs "
             "(--allow-other-env runs one anyway)"
         )
-    name = args.name or f"{args.env.split('/')[-1]}-{'-'.join(estimators)}-{args.episodes}ep-seed{args.seed}"
+    name = args.name or default_run_name(args.env, estimators, args.episodes, args.seed, env_kwargs)
     cli.check_directory("--out-dir", Path(args.out_dir) / name)
     if args.run_dir:
         cli.check_directory("--run-dir", args.run_dir)

@@ -161,3 +161,14 @@ def test_markdown_prints_the_table_as_the_readme_has_it(script, tmp_path, capsys
     assert script.main([*COMMON, "--estimators", "ekf", "--out-dir", str(tmp_path), "--markdown"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert rows[0].startswith("| env | estimator |") and rows[1].split(" | ")[1] == "ekf"
+
+
+def test_runs_with_other_env_kwargs_get_folders_of_their_own(script, tmp_path, capsys):
+    args = ["--env", "psdse_gym/WSCC9-Paper-v1", "--episodes", "1", "--batch-size", "1", "--estimators", "ekf",
+            "--out-dir", str(tmp_path)]
+    for length in ("0.2", "0.3"):
+        assert script.main([*args, "--env-kwargs", f'{{"episode_length_s": {length}}}']) == 0
+    assert script.main(args) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert len(names) == 3 and "WSCC9-Paper-v1-ekf-1ep-seed0" in names
+    assert all(n.startswith("WSCC9-Paper-v1-ekf-1ep-seed0-kw") for n in names if n != "WSCC9-Paper-v1-ekf-1ep-seed0")
