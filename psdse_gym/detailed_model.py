@@ -206,12 +206,7 @@ class DetailedSystemModel(StageSlots):
         self.dt_s = self.report_interval_s / self.substeps_per_report
         self.stage_gu = np.zeros((b, s, 2 * n, 0))
         self.stage_gw = np.zeros((b, s, 0, 2 * n))
-        self.mats = MeasurementMatrices(
-            v_pmu=np.zeros((b, s, len(layout.pmu_bus), n), dtype=complex),
-            v_term=np.zeros((b, s, len(layout.gen_rows), n), dtype=complex),
-            y_term=np.zeros((b, s, len(layout.gen_rows), n), dtype=complex),
-            i_branch=np.zeros((b, s, len(layout.branch_rows), n), dtype=complex),
-        )
+        self.mats = MeasurementMatrices.zeros(layout, (b, s), n)
         self.available = np.ones((b, s, m), dtype=bool)
         self.revealed_stages = np.zeros(b, dtype=np.int64)
         self.candidates: DetailedSystemModel | None = None

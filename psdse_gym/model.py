@@ -241,12 +241,7 @@ class SystemModel(StageSlots):
             e_mag_pu=np.ones((b, n)), p_mech_pu=np.zeros((b, n)), m_inertia=np.ones((b, n)), d_pu=np.zeros((b, n)),
             x0=np.zeros((b, 2 * n)), machine_bus=np.zeros(n, dtype=np.int64),
         )
-        self.mats = MeasurementMatrices(
-            v_pmu=np.zeros((b, s, len(layout.pmu_bus), n), dtype=complex),
-            v_term=np.zeros((b, s, len(layout.gen_rows), n), dtype=complex),
-            y_term=np.zeros((b, s, len(layout.gen_rows), n), dtype=complex),
-            i_branch=np.zeros((b, s, len(layout.branch_rows), n), dtype=complex),
-        )
+        self.mats = MeasurementMatrices.zeros(layout, (b, s), n)
         self.available = np.ones((b, s, m), dtype=bool)
         self.revealed_stages = np.zeros(b, dtype=np.int64)
         self.candidates: SystemModel | None = None

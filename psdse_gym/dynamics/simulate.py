@@ -48,6 +48,14 @@ def angle_from_coi(delta_rad: NDArray, m: NDArray) -> NDArray[np.float64]:
     return delta_rad - coi
 
 
+def out_of_step(x: NDArray, angle_index: NDArray[np.int64], m: NDArray) -> NDArray[np.bool_]:
+    """``(B,)`` which rows of states ``x (B, N)`` are lost: a non-finite state, or some rotor angle
+    (``x[:, angle_index]``) more than `MAX_ANGLE_FROM_COI_RAD` from the centre of inertia (weights
+    ``m``). The engines' test of an episode that lost synchronism, after each report."""
+    spread = np.abs(angle_from_coi(x[:, angle_index], m))
+    return ~np.all(np.isfinite(x), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """Result of a simulation; leading batch axis ``B`` only for batched runs.

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from psdse_gym.cases import Case, scale_loading
 from psdse_gym.dynamics.events import Scenario
 from psdse_gym.dynamics.integrators import RK4Integrator
-from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
+from psdse_gym.dynamics.simulate import out_of_step
 from psdse_gym.dynamics.stability import check_operating_point
 from psdse_gym.dynamics.stages import StageSchedule
 from psdse_gym.dynamics.state import angle_slice
@@ -183,14 +183,13 @@ class EpisodeEngine(ReportEngine):
         x[:, 0] = integrator.x
         delta = angle_slice(self.n_machines)
         can_stop = redrawable is not None and bool(np.all(redrawable))
-        lost = np.abs(angle_from_coi(integrator.x[:, delta], system.m_inertia)).max(axis=1) > MAX_ANGLE_FROM_COI_RAD
+        lost = out_of_step(integrator.x, delta, system.m_inertia)
         # A draw that blows up overflows on its way to inf/NaN: it is rejected below, not warned about.
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(self.n_reports):
                 integrator.step(self.config.substeps_per_report, p_mech_pu=system.p_mech_pu + noise[:, k])
                 x[:, k + 1] = integrator.x
-                spread = np.abs(angle_from_coi(integrator.x[:, delta], system.m_inertia))
-                lost |= ~np.all(np.isfinite(integrator.x), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
+                lost |= out_of_step(integrator.x, delta, system.m_inertia)
                 if can_stop and lost.all():
                     break
         return x, lost

@@ -52,6 +52,13 @@ class MeasurementMatrices:
     y_term: NDArray[np.complex128]
     i_branch: NDArray[np.complex128]
 
+    @classmethod
+    def zeros(cls, layout, leading: tuple[int, ...], n: int) -> MeasurementMatrices:
+        """Zeros for the channels of ``layout`` (a `ChannelLayout`) on ``n`` sources, leading axes ``leading``."""
+        rows = {"v_pmu": len(layout.pmu_bus), "v_term": len(layout.gen_rows), "y_term": len(layout.gen_rows),
+                "i_branch": len(layout.branch_rows)}
+        return cls(**{name: np.zeros((*leading, r, n), dtype=complex) for name, r in rows.items()})
+
     def take(self, index: tuple) -> MeasurementMatrices:
         """Index every array with the same leading index (e.g. ``(batch, stage)``)."""
         return MeasurementMatrices(self.v_pmu[index], self.v_term[index], self.y_term[index], self.i_branch[index])

@@ -41,7 +41,7 @@ from psdse_gym.dynamics.detailed.integrate import DetailedIntegrator
 from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices, measure_frequency
 from psdse_gym.dynamics.detailed.system import STATE_KINDS, DetailedSystem, build_detailed_system
 from psdse_gym.dynamics.events import Scenario
-from psdse_gym.dynamics.simulate import MAX_ANGLE_FROM_COI_RAD, angle_from_coi
+from psdse_gym.dynamics.simulate import out_of_step
 from psdse_gym.envs.candidates import sampler_candidates
 from psdse_gym.envs.detailed.candidates import detailed_candidates
 from psdse_gym.envs.detailed.config import DetailedEnvConfig
@@ -206,8 +206,7 @@ class DetailedEpisodeEngine(ReportEngine):
             for k in range(self.n_reports):
                 integrator.p_mech_offset_pu = noise[:, k]
                 x[:, k + 1] = integrator.step(cfg.substeps_per_report)
-                spread = np.abs(angle_from_coi(x[:, k + 1][:, plant.layout.angle_index], self._plant_h_s))
-                lost |= ~np.all(np.isfinite(x[:, k + 1]), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
+                lost |= out_of_step(x[:, k + 1], plant.layout.angle_index, self._plant_h_s)
                 if lost.all():
                     break
         return x, lost
