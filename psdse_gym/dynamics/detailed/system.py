@@ -290,22 +290,25 @@ class DetailedSystem:
         )
 
     # ------------------------------------------------------------------ physics
-    def _sources(self, x: NDArray) -> tuple[NDArray, ...]:
-        """``(e_re, e_im, sin delta, cos delta, omega)`` per internal machine, ``(B, n)`` each."""
-        e_d, e_q, delta, omega = [], [], [], []
+    def _machine_dq(self, x: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """``(delta, e_d, e_q, omega)`` per internal machine, ``(B, n)`` each: the rotor angle and
+        speed states and the source `source_dq` of each machine's states in ``x``."""
+        parts: list[list[NDArray]] = [[], [], [], []]
         for block in self.blocks:
             if block.kind != "machine":
                 continue
             xb = block.states(x)
-            ed, eq = block.model.source_dq(block.params, xb, block.refs)
-            e_d.append(ed)
-            e_q.append(eq)
-            delta.append(xb[..., 0])
-            omega.append(xb[..., 1])
-        e_d, e_q = np.concatenate(e_d, axis=1), np.concatenate(e_q, axis=1)
-        delta, omega = np.concatenate(delta, axis=1), np.concatenate(omega, axis=1)
+            e_d, e_q = block.model.source_dq(block.params, xb, block.refs)
+            for part, value in zip(parts, (xb[..., 0], e_d, e_q, xb[..., 1])):
+                part.append(value)
+        delta, e_d, e_q, omega = (np.concatenate(p, axis=1) for p in parts)
+        return delta, e_d, e_q, omega
+
+    def _sources(self, x: NDArray) -> tuple[NDArray, ...]:
+        """``(e_re, e_im, sin delta, cos delta, omega)`` per internal machine, ``(B, n)`` each."""
+        delta, e_d, e_q, omega = self._machine_dq(x)
         s, c = np.sin(delta), np.cos(delta)
-        return e_d * s + e_q * c, e_q * s - e_d * c, s, c, omega
+        return (*_rotated(e_d, e_q, s, c), s, c, omega)
 
     def source_motion(self, x: NDArray, x_dot: NDArray, x_ddot: NDArray | None = None) -> tuple[NDArray, ...]:
         """The sources E of `source_phasors` and their time derivatives along the motion ``x_dot``
@@ -318,32 +321,21 @@ class DetailedSystem:
         2 j (d delta/dt)(du/dt) r + (j d2delta/dt2 - (d delta/dt)^2) E`` with ``r = exp(j (delta
         - pi/2))``. Real arithmetic only, so a complex step passes through (as `source_phasors`).
         """
-        parts: list[list[NDArray]] = [[] for _ in range(9)]  # delta, e_d, e_q, their rates, second rates
-        rates = [x_dot] if x_ddot is None else [x_dot, x_ddot]
-        for block in self.blocks:
-            if block.kind != "machine":
-                continue
-            xb = block.states(x)
-            zero = block.model.source_dq(block.params, np.zeros_like(xb), block.refs)
-            values = [xb[..., 0], *block.model.source_dq(block.params, xb, block.refs)]
-            for rate in rates:
-                rb = block.states(rate)
-                lin_d, lin_q = block.model.source_dq(block.params, rb, block.refs)
-                values += [rb[..., 0], lin_d - zero[0], lin_q - zero[1]]
-            for part, value in zip(parts, values):
-                part.append(value)
-        delta, e_d, e_q, delta_dot, ed_dot, eq_dot, *second = [np.concatenate(p, axis=1) for p in parts if p]
+        delta, e_d, e_q, _ = self._machine_dq(x)
+        _, base_d, base_q, _ = self._machine_dq(np.zeros_like(x))  # the affine sources' constant part
+
+        def rate(v: NDArray) -> tuple[NDArray, NDArray, NDArray]:  # d delta/dt and du/dt along v
+            d_rate, v_d, v_q, _ = self._machine_dq(v)
+            return d_rate, v_d - base_d, v_q - base_q
+
         s, c = np.sin(delta), np.cos(delta)
-
-        def rotated(a_d: NDArray, a_q: NDArray) -> tuple[NDArray, NDArray]:  # (a_d + j a_q) r
-            return a_d * s + a_q * c, a_q * s - a_d * c
-
-        e_re, e_im = rotated(e_d, e_q)
-        u_re, u_im = rotated(ed_dot, eq_dot)
+        e_re, e_im = _rotated(e_d, e_q, s, c)
+        delta_dot, ed_dot, eq_dot = rate(x_dot)
+        u_re, u_im = _rotated(ed_dot, eq_dot, s, c)
         out = [e_re, e_im, u_re - delta_dot * e_im, u_im + delta_dot * e_re]
-        if second:
-            delta_ddot, ed_ddot, eq_ddot = second
-            a_re, a_im = rotated(ed_ddot, eq_ddot)
+        if x_ddot is not None:
+            delta_ddot, ed_ddot, eq_ddot = rate(x_ddot)
+            a_re, a_im = _rotated(ed_ddot, eq_ddot, s, c)
             w2 = delta_dot**2
             out += [a_re - 2.0 * delta_dot * u_im - delta_ddot * e_im - w2 * e_re,
                     a_im + 2.0 * delta_dot * u_re + delta_ddot * e_re - w2 * e_im]
@@ -484,6 +476,12 @@ class DetailedSystem:
             projected = block.model.project(block.params, block.states(x), self._view(block, sig))
             block.write(out, projected)
         return out
+
+
+def _rotated(a_d: NDArray, a_q: NDArray, s: NDArray, c: NDArray) -> tuple[NDArray, NDArray]:
+    """Real and imaginary parts of ``(a_d + j a_q) exp(j (delta - pi/2))`` with ``s, c = sin, cos delta``:
+    a machine-frame quantity in the network frame."""
+    return a_d * s + a_q * c, a_q * s - a_d * c
 
 
 def _defines_project(model: type[Component]) -> bool:
