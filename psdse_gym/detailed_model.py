@@ -146,6 +146,9 @@ class DetailedSystemModel(StageSlots):
     state_names, state_kinds, angle_index, speed_index
         The estimator state's layout (`StateLayout`): ``(N,)`` names and kinds, the rotor angle
         and speed of each machine ``(n,)`` in generator order.
+    input_index
+        ``(p,)`` positions of the unknown-input states (E_fd, P_m) of the ``unknown-input`` model,
+        in state order; empty for the other models (`baselines.ekf_ui.EKFUI` estimates them as inputs).
     layout
         The measurement channel layout.
     n_machines, n_states, n_channels, n_stages, batch_size
@@ -195,6 +198,7 @@ class DetailedSystemModel(StageSlots):
         states = system.layout
         self.state_names, self.state_kinds = states.names, states.kinds
         self.angle_index, self.speed_index = states.angle_index, states.speed_index
+        self.input_index = unknown_input_index(system)
         self.layout = layout
         self.kinds = tuple(kind for kind, _ in layout.blocks)
         self._phasor_kinds = tuple(kind for kind in self.kinds if kind not in FREQUENCY_KINDS)
@@ -352,12 +356,21 @@ class DetailedSystemModel(StageSlots):
         return np.diag(self.measurement_noise_var)
 
 
+def _input_blocks(system: DetailedSystem) -> list:
+    return [block for block in system.blocks if block.model in (EFDIN, PMIN)]
+
+
+def unknown_input_index(system: DetailedSystem) -> NDArray[np.int64]:
+    """``(p,)`` positions of the unknown-input states (`EFDIN`, `PMIN` blocks), ascending."""
+    index = [np.arange(b.offset, b.offset + b.n_states) for b in _input_blocks(system)]
+    return np.sort(np.concatenate(index)) if index else np.zeros(0, dtype=np.int64)
+
+
 def unknown_input_walk_var(system: DetailedSystem) -> NDArray[np.float64]:
     """``(N,)`` the random walk's variance per report of each unknown-input state (0 for the others)."""
     var = np.zeros(system.x0.shape[1])
-    for block in system.blocks:
-        if block.model in (EFDIN, PMIN):
-            var[block.offset : block.offset + block.n_states] = UNKNOWN_INPUT_WALK_STD_PU[block.model.signal] ** 2
+    for block in _input_blocks(system):
+        var[block.offset : block.offset + block.n_states] = UNKNOWN_INPUT_WALK_STD_PU[block.model.signal] ** 2
     return var
 
 

@@ -66,6 +66,8 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
         "baselines.pf:PF", {"likelihood": "gaussian", "regularization": "roughening", "max_corrections": 1}
     ),  # Gordon et al. (1993) as published
     "robust-ukf": ("baselines.robust_ukf:RobustUKF", {}),
+    # unknown inputs re-estimated every report (Ghahremani & Kamwa 2011); needs a model with inputs
+    "ekf-ui": ("baselines.ekf_ui:EKFUI", {}),
     # Q estimated from the innovations as the episode runs (Akhlaghi, Zhou & Huang 2017, alpha = 0.3)
     "ekf-adaptive-q": ("baselines.ekf:EKF", {"adaptive_process_noise": ADAPTIVE_Q_FORGETTING}),
     "ukf-adaptive-q": ("baselines.ukf:UKF", {"adaptive_process_noise": ADAPTIVE_Q_FORGETTING}),

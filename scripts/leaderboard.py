@@ -40,14 +40,18 @@ from psdse_gym.detailed_model import ESTIMATOR_MODELS
 from psdse_gym.envs.tasks import DETAILED_SYSTEMS, DETAILED_TASK_NAMES, SYSTEMS, TASKS
 
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
-#: as native). Learned estimators need a checkpoint trained for the task; add them by name.
+#: as native) and the EKF-UI (it needs a model with unknown inputs, which only the detailed envs
+#: offer). Learned estimators need a checkpoint trained for the task; add them by name.
 DEFAULT_ESTIMATORS = tuple(
     name for name, (target, _) in ESTIMATORS.items()
-    if not name.endswith("-filterpy") and not target.startswith("baselines.learned")
+    if not name.endswith("-filterpy") and not target.startswith("baselines.learned") and name != "ekf-ui"
 )
 #: Estimators on the detailed board: the model-based filters that take any model (the tuned-Q,
-#: adaptive and decentralized variants are built for the classical swing model).
-DETAILED_ESTIMATORS = ("ekf", "ukf", "ckf", "enkf", "pf", "robust-ukf")
+#: adaptive and decentralized variants are built for the classical swing model), and the EKF with
+#: unknown inputs on the model that has them.
+DETAILED_ESTIMATORS = ("ekf", "ukf", "ckf", "enkf", "pf", "robust-ukf", "ekf-ui")
+#: The estimator models each estimator of the detailed board is limited to (the rest run on all).
+DETAILED_ESTIMATOR_MODELS = {"ekf-ui": ("unknown-input",)}
 #: The particle filter runs on the detailed board's estimator models of at most this many states:
 #: its particles cannot cover the 44 to 123 states of the others (on Kundur's exact model, 20
 #: episodes: mean NEES 1.5e7 against 52, delta RMSE 3.7x the UKF's, at 16x its time).
@@ -77,6 +81,7 @@ class Args:
     seed: int = LEADERBOARD_SEED
     out_dir: str = "runs/leaderboard"
     episode_length_s: float = 0.0
+    frequency: bool = False
     batch_size: int = 64
     ray: str | None = None
     num_cpus: int = 0
@@ -142,6 +147,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--seed", type=int, default=LEADERBOARD_SEED, help="seed of episode 0 of every task")
     p.add_argument("--out-dir", default="runs/leaderboard", help="output folder")
     p.add_argument("--episode-length-s", type=float, default=0.0, help="override the episode length (tests)")
+    p.add_argument("--frequency", action="store_true",
+                   help="with --detailed: the PMUs report frequency and ROCOF too (env kwarg frequency=True)")
     p.add_argument("--batch-size", type=int, default=64, help="episodes run together in one vector env")
     p.add_argument(
         "--ray",
@@ -205,6 +212,10 @@ def run(args: Args) -> tuple[dict[str, dict[str, dict[str, float]]], dict[str, s
     except EstimatorError as exc:
         raise SystemExit(f"error: {exc}") from None
     env_kwargs = {"episode_length_s": args.episode_length_s} if args.episode_length_s else {}
+    if args.frequency:
+        if not args.detailed:
+            raise SystemExit("--frequency needs --detailed (the classical envs' PMUs report phasors only)")
+        env_kwargs["frequency"] = True
     columns = args.columns()
     # A checkpoint is trained for one env: each column runs the estimators that apply to it, and
     # the columns with the same set and the same extra arguments run as one sweep (so a cluster is kept busy).
@@ -241,8 +252,13 @@ def run(args: Args) -> tuple[dict[str, dict[str, dict[str, float]]], dict[str, s
 
 
 def _on_board(label: str, env_id: str, extra: dict) -> bool:
-    """Whether an estimator runs in a column: the particle filter only on small estimator models."""
-    if label != "pf" or "estimator_model" not in extra:
+    """Whether an estimator runs in a column: the particle filter only on small estimator models,
+    the EKF-UI only on the model with unknown inputs (`DETAILED_ESTIMATOR_MODELS`)."""
+    if "estimator_model" not in extra:
+        return True
+    if extra["estimator_model"] not in DETAILED_ESTIMATOR_MODELS.get(label, ESTIMATOR_MODELS):
+        return False
+    if label != "pf":
         return True
     import gymnasium as gym
 
@@ -294,8 +310,10 @@ def to_markdown(
         lines += [
             "", "Estimator models (the column's `[...]`; `psdse_gym.detailed_model`): **exact** the plant's own "
             "models; **two-axis** fourth-order machines with x'_q = x'_d and the plant's controls; **classical** "
-            "GENCLS machines, no controls (its angle is E''s, not the rotor's: δ is not scored, `nan`). "
-            f"A dash: the particle filter runs on estimator models of at most {PF_MAX_STATES} states.",
+            "GENCLS machines, no controls (its angle is E''s, not the rotor's: δ is not scored, `nan`); "
+            "**unknown-input** the plant's machines, no exciter or governor model, E_fd and P_m estimated. "
+            f"A dash: the particle filter runs on estimator models of at most {PF_MAX_STATES} states, the EKF-UI "
+            "on the unknown-input model only.",
         ]
     return "\n".join(lines) + "\n"
 

@@ -133,3 +133,18 @@ def test_the_plot_has_a_log_panel_per_metric_with_the_intervals_as_bars(leaderbo
     assert len({m.get_marker() for m in (c.lines[0] for c in axes[0].containers)}) == 2  # a marker per estimator
     leaderboard.plot(board, tmp_path / "board.png")
     assert (tmp_path / "board.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_detailed_board_runs_the_ekf_ui_on_the_unknown_input_model_only(leaderboard, tmp_path):
+    argv = ["--detailed", "--systems", "Kundur", "--tasks", "Clean", "--estimator-models", "exact", "unknown-input",
+            "--estimators", "ekf", "ekf-ui", "--frequency", "--episodes", "1", "--episode-length-s", BOARD_EPISODE_S,
+            "--out-dir", str(tmp_path)]
+    assert leaderboard.main(argv) == 0
+    with (tmp_path / "leaderboard.csv").open(encoding="utf-8") as handle:
+        cells = {(r["task"], r["estimator"]) for r in csv.DictReader(handle)}
+    env_id = TASKS["Clean"].env_id("Kundur")
+    assert cells == {(f"{env_id} [exact]", "ekf"), (f"{env_id} [unknown-input]", "ekf"),
+                     (f"{env_id} [unknown-input]", "ekf-ui")}
+    assert "--frequency" in (tmp_path / "leaderboard.md").read_text(encoding="utf-8")  # the command that made it
+    with pytest.raises(SystemExit, match="--frequency needs --detailed"):
+        leaderboard.main(["--systems", "WSCC9", "--frequency", "--out-dir", str(tmp_path / "classical")])
