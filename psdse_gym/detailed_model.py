@@ -59,7 +59,7 @@ from psdse_gym.errors import ConfigError
 from psdse_gym.measurements.config import FREQUENCY_KINDS
 from psdse_gym.measurements.layout import ChannelLayout
 from psdse_gym.measurements.phasors import MeasurementMatrices, measure_sources, measure_sources_jacobian
-from psdse_gym.model import StageSlots, checked_stages
+from psdse_gym.model import ModelStructure, StageSlots, checked_stages
 
 #: The estimator-model choices (module docstring).
 ESTIMATOR_MODELS = ("exact", "two-axis", "classical", "unknown-input")
@@ -264,6 +264,23 @@ class DetailedSystemModel(StageSlots):
         out.candidates = None if self.candidates is None else self.candidates.take(rows)
         out.batch_size = int(out.prior_mean.shape[0])
         return out
+
+    @property
+    def structure(self) -> ModelStructure:
+        """Sizes, channel layout, step and state layout (`ModelStructure`; what a learned estimator
+        trained on this model must match)."""
+        return ModelStructure(
+            n_machines=self.n_machines, n_channels=self.n_channels, n_stages=self.n_stages, kinds=self.kinds,
+            is_angle=tuple(bool(a) for a in self.layout.is_angle), sigma=tuple(float(s) for s in self.layout.sigma),
+            report_interval_s=self.report_interval_s, substeps_per_report=self.substeps_per_report,
+            state_kinds=tuple(self.state_kinds), speed_unit_rad_s=float(self.system.omega_s_rad_s),
+        )
+
+    def episode_arrays(self, rows: NDArray[np.int64] | slice = slice(None)) -> dict[str, NDArray]:
+        """Copies of the per-episode prior, Q and channel availability of ``rows`` (what a dataset
+        stores of the model; the stage factors, whose width differs between batches, are not)."""
+        return {name: np.array(getattr(self, name)[rows])
+                for name in ("available", "prior_mean", "prior_cov", "process_noise_cov")}
 
     # ------------------------------------------------------- helpers
     def _stage_rows(self, x: NDArray, stage: NDArray) -> NDArray[np.int64]:

@@ -139,6 +139,13 @@ class ModelStructure:
     report_interval_s, substeps_per_report
         f covers one report with ``substeps_per_report`` RK4 steps of
         ``report_interval_s / substeps_per_report``.
+    state_kinds
+        ``(N,)`` the kind of each state of a detailed model (``"angle"``, ``"speed"``, ``"machine"``,
+        ``"exciter"``, ...; `psdse_gym.dynamics.detailed.system.StateLayout.kinds`); empty for the
+        classical model, whose state is ``[delta (n), Delta omega (n)]``.
+    speed_unit_rad_s
+        The unit of a speed state in rad/s: 1 for the classical model (rad/s), the synchronous
+        speed for a detailed one (its speeds are in pu).
     """
 
     n_machines: int
@@ -149,10 +156,27 @@ class ModelStructure:
     sigma: tuple[float, ...]
     report_interval_s: float
     substeps_per_report: int
+    state_kinds: tuple[str, ...] = ()
+    speed_unit_rad_s: float = 1.0
 
     @property
     def n_states(self) -> int:
-        return 2 * self.n_machines
+        return len(self.state_kinds) or 2 * self.n_machines
+
+    @property
+    def kinds_of_states(self) -> tuple[str, ...]:
+        """``(N,)`` the kind of every state (the classical model's: n angles, then n speeds)."""
+        return self.state_kinds or ("angle",) * self.n_machines + ("speed",) * self.n_machines
+
+    @property
+    def angle_index(self) -> NDArray[np.int64]:
+        """``(n,)`` positions of the rotor angles."""
+        return np.flatnonzero(np.array(self.kinds_of_states) == "angle")
+
+    @property
+    def speed_index(self) -> NDArray[np.int64]:
+        """``(n,)`` positions of the rotor speeds."""
+        return np.flatnonzero(np.array(self.kinds_of_states) == "speed")
 
     @property
     def dt_s(self) -> float:
@@ -169,6 +193,8 @@ class ModelStructure:
             kinds=tuple(str(k) for k in data["kinds"]), is_angle=tuple(bool(a) for a in data["is_angle"]),
             sigma=tuple(float(s) for s in data["sigma"]), report_interval_s=float(data["report_interval_s"]),
             substeps_per_report=int(data["substeps_per_report"]),
+            state_kinds=tuple(str(k) for k in data.get("state_kinds", ())),
+            speed_unit_rad_s=float(data.get("speed_unit_rad_s", 1.0)),
         )
 
 

@@ -42,7 +42,7 @@ import psdse_gym
 from psdse_gym.atomic import atomic_open
 from psdse_harness.sweep import SweepConfig, batch_envs, run_units, seed_chunks
 from psdse_harness.units import SweepError, UnitOutput, spec_digest
-from psdse_gym.envs.registration import canonical_env_kwargs, is_detailed, registered_kwargs
+from psdse_gym.envs.registration import canonical_env_kwargs, registered_kwargs
 from psdse_gym.errors import PsdseError
 
 logger = logging.getLogger(__name__)
@@ -118,9 +118,11 @@ class EpisodeDataset:
     t_s
         ``(E, T)`` report times, s.
     x_true
-        ``(E, T, 2n)`` true state at each report [delta (rad), omega (rad/s)].
+        ``(E, T, N)`` true state at each report in the model's layout: [delta (rad), omega (rad/s)]
+        on the classical envs; the estimator model's state on the detailed ones, NaN throughout in
+        a state the truth has not (`psdse_gym.envs.detailed.engine`).
     prior_mean
-        ``(E, 2n)`` the prior the env gives at reset.
+        ``(E, N)`` the prior the env gives at reset.
     model
         Name -> ``(E, ...)`` per-episode model arrays (`psdse_gym.model.SystemModel.episode_arrays`).
     """
@@ -237,8 +239,8 @@ def _shape_problem(data: EpisodeDataset) -> str | None:
         return f"z has shape {z.shape}, expected (episodes, reports, channels)"
     e, t, m = z.shape
     x = np.asarray(data.x_true)
-    if x.ndim != 3 or x.shape[:2] != (e, t) or x.shape[2] % 2:
-        return f"x_true has shape {x.shape}, expected ({e}, {t}, 2n)"
+    if x.ndim != 3 or x.shape[:2] != (e, t):
+        return f"x_true has shape {x.shape}, expected ({e}, {t}, states)"
     expected = {
         "seeds": (e,), "mask": (e, t, m), "stage": (e, t), "t_s": (e, t), "prior_mean": (e, x.shape[2]),
     }
@@ -251,6 +253,8 @@ def _shape_problem(data: EpisodeDataset) -> str | None:
         if a.dtype.kind != "f":
             return f"{name} has dtype {a.dtype}, expected floats"
         bad = ~np.isfinite(a)
+        if name == "x_true":  # a state the truth has not (a detailed estimator model's) is NaN throughout
+            bad &= ~np.all(np.isnan(a), axis=(0, 1))
         if bad.any():
             where = np.argwhere(bad)[0].tolist()
             return f"{name} has {int(bad.sum())} non-finite values (first at index {where})"
@@ -303,11 +307,6 @@ def generate_dataset(
     env_kwargs = dict(env_kwargs or {})
     if seeds.step != 1 or len(seeds) < 1:
         raise DatasetError(f"seeds must be a non-empty range with step 1, got {seeds!r}")
-    if is_detailed(env_id):
-        raise DatasetError(
-            f"env_id {env_id!r} is a detailed-dynamics env; the datasets hold the classical envs' swing model "
-            "(δ and Δω per machine), so use a classical id (psdse_gym.envs.registration.TASK_IDS)"
-        )
     units = dataset_units(env_id, seeds, env_kwargs, batch_size, sweep.chunk_episodes if sweep is not None else None)
     outcome = run_units(units, sweep, progress)
     if outcome.failures:

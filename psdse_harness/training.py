@@ -12,8 +12,9 @@ in mini-batches:
   the optimizer steps, and the filter's carry is detached before it goes on.
 
 The loss has two terms. The estimate's: the mean over reports and states of the squared
-error, angles wrapped, each state scaled by `LOSS_SCALE` (1e-3 rad, 1e-2 rad/s; about the
-errors of a good filter, so angle and speed weigh alike; `sequence_loss`). The covariance's:
+error, angles wrapped, each state scaled by `baselines.learned.gaussian.error_scale` (1e-3 rad,
+1e-2 rad/s, 1e-3 pu for a detailed model's other states; about the errors of a good filter, so
+the kinds weigh alike; `sequence_loss`), states the truth has not left out. The covariance's:
 the Gaussian negative log-likelihood of those errors under the network's covariance, per
 state dimension, with the errors detached (`covariance_loss`), weighted by
 `TrainConfig.nll_weight`: the covariance head learns the spread of the errors the estimate
@@ -63,8 +64,6 @@ from psdse_gym.model import ModelStructure
 
 logger = logging.getLogger(__name__)
 
-#: Error scales of the loss: rad for angles, rad/s for speeds.
-LOSS_SCALE = (1e-3, 1e-2)
 #: The learning rate ends the cosine schedule at this fraction of its start.
 LR_FINAL_FRACTION = 0.05
 #: Default hidden width per model kind.
@@ -129,10 +128,11 @@ class TrainConfig:
         if not isinstance(self.env_kwargs, dict):
             raise TrainingError(f"env_kwargs must be a dict, got {type(self.env_kwargs).__name__}")
         real("nll_weight", self.nll_weight, TrainingError, low=0.0)
-        if is_detailed(self.env_id):
+        if self.model == "kalmannet" and is_detailed(self.env_id):
             raise TrainingError(
-                f"env_id {self.env_id!r} is a detailed-dynamics env; the learned estimators train on the classical "
-                "envs' swing model (δ and Δω per machine), so use a classical id (psdse_gym.envs.registration.TASK_IDS)"
+                f"env_id {self.env_id!r} is a detailed-dynamics env; KalmanNet runs the classical envs' swing model "
+                "in torch (its f and h), which the detailed models have no torch version of: train the GRU there "
+                "(model='gru'), or KalmanNet on a classical id (psdse_gym.envs.registration.TASK_IDS)"
             )
 
     @property
@@ -144,41 +144,68 @@ class TrainConfig:
 
 
 def batch_tensors(data: EpisodeDataset) -> dict[str, Any]:
-    """The dataset as torch tensors, with its `TorchSystemModel`."""
+    """The dataset as torch tensors, with its `TorchSystemModel` (None for a detailed model: it has
+    no torch version, and the GRU needs none)."""
     structure = ModelStructure.from_dict(data.structure)
     return {
         "z": torch.as_tensor(data.z, dtype=DTYPE), "mask": torch.as_tensor(data.mask),
         "stage": torch.as_tensor(data.stage, dtype=torch.long), "x_true": torch.as_tensor(data.x_true, dtype=DTYPE),
         "prior_mean": torch.as_tensor(data.prior_mean, dtype=DTYPE),
-        "model": TorchSystemModel(structure, data.model), "structure": structure,
+        "model": None if structure.state_kinds else TorchSystemModel(structure, data.model), "structure": structure,
     }
 
 
-def sequence_loss(x_hat: torch.Tensor, x_true: torch.Tensor) -> torch.Tensor:
-    """Mean squared scaled error (see the module docstring), over every entry of ``(..., 2n)``."""
-    n = x_true.shape[-1] // 2
-    err_delta = wrap_angle(x_hat[..., :n] - x_true[..., :n]) / LOSS_SCALE[0]
-    err_omega = (x_hat[..., n:] - x_true[..., n:]) / LOSS_SCALE[1]
-    return 0.5 * (err_delta.pow(2).mean() + err_omega.pow(2).mean())
+def sequence_loss(x_hat: torch.Tensor, x_true: torch.Tensor, structure: ModelStructure | None = None) -> torch.Tensor:
+    """Mean squared scaled error (see the module docstring) over every scored entry of ``(..., N)``.
+
+    ``structure`` gives the state layout (default: the classical ``[delta (n), Delta omega (n)]``
+    of ``N = 2n``); a NaN in ``x_true`` (a state the truth has not) is not scored.
+    """
+    white = _state_error(x_hat, x_true, structure) / _loss_scale(x_true, structure)
+    scored = torch.isfinite(white)
+    return torch.where(scored, white, torch.zeros_like(white)).pow(2).sum() / scored.sum()
 
 
-def covariance_loss(x_hat: torch.Tensor, x_true: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
+def covariance_loss(
+    x_hat: torch.Tensor, x_true: torch.Tensor, chol: torch.Tensor, structure: ModelStructure | None = None
+) -> torch.Tensor:
     """Mean Gaussian NLL per state dimension (nats) of the detached errors under the factors ``chol``.
 
-    ``x_hat, x_true (..., 2n)``, ``chol (..., 2n, 2n)`` in units of
-    `baselines.learned.gaussian.ERROR_SCALE`. Only the covariance head learns from it: the
-    errors are cut from the graph.
+    ``x_hat, x_true (..., N)``, ``chol (..., N, N)`` in units of
+    `baselines.learned.gaussian.error_scale`; ``structure`` as in `sequence_loss`. Only the
+    covariance head learns from it: the errors are cut from the graph. With states the truth has
+    not (NaN columns of ``x_true``) it is the NLL of the scored states' marginal.
     """
-    n2 = x_true.shape[-1]
-    errors = _state_error(x_hat.detach(), x_true)
-    return gaussian_nll(errors, chol, error_scale(n2 // 2)).mean() / n2
+    errors = _state_error(x_hat.detach(), x_true, structure)
+    scale = _loss_scale(x_true, structure)
+    scored = torch.isfinite(x_true).reshape(-1, x_true.shape[-1]).all(dim=0)
+    if not scored.all():
+        index = scored.nonzero()[:, 0]
+        block = (chol @ chol.transpose(-1, -2))[..., index[:, None], index]
+        chol, errors, scale = torch.linalg.cholesky(block), errors[..., index], scale[index]
+    return gaussian_nll(errors, chol, scale).mean() / errors.shape[-1]
 
 
-def _state_error(x_hat: torch.Tensor, x_true: torch.Tensor) -> torch.Tensor:
+def _classical(structure: ModelStructure | None) -> bool:
+    return structure is None or not structure.state_kinds
+
+
+def _loss_scale(x_true: torch.Tensor, structure: ModelStructure | None) -> torch.Tensor:
+    """The scale of each state (`baselines.learned.gaussian.error_scale`) ``(N,)``."""
+    if _classical(structure):
+        n = x_true.shape[-1] // 2
+        return error_scale(("angle",) * n + ("speed",) * n)
+    return error_scale(structure.state_kinds, structure.speed_unit_rad_s)
+
+
+def _state_error(x_hat: torch.Tensor, x_true: torch.Tensor, structure: ModelStructure | None = None) -> torch.Tensor:
     """``x_hat - x_true`` with the angle entries wrapped (`psdse_gym.dynamics.state.state_error` in torch)."""
-    n = x_true.shape[-1] // 2
     diff = x_hat - x_true
-    return torch.cat([wrap_angle(diff[..., :n]), diff[..., n:]], dim=-1)
+    if _classical(structure):
+        n = x_true.shape[-1] // 2
+        return torch.cat([wrap_angle(diff[..., :n]), diff[..., n:]], dim=-1)
+    angles = torch.as_tensor(structure.angle_index)
+    return diff.index_copy(-1, angles, wrap_angle(diff[..., angles]))
 
 
 def ekf_median_gain(env_id: str, env_kwargs: Mapping[str, Any], seeds: range) -> np.ndarray:
@@ -254,9 +281,10 @@ class Trainer:
     # ------------------------------------------------------------ running the network
     def loss(self, x_hat: torch.Tensor, x_true: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
         """The training loss: `sequence_loss` + ``nll_weight`` `covariance_loss`."""
-        loss = sequence_loss(x_hat, x_true)
+        structure = self.network.structure
+        loss = sequence_loss(x_hat, x_true, structure)
         if self.config.nll_weight > 0:
-            loss = loss + self.config.nll_weight * covariance_loss(x_hat, x_true, chol)
+            loss = loss + self.config.nll_weight * covariance_loss(x_hat, x_true, chol, structure)
         return loss
 
     def _rollout(self, tensors: Mapping[str, Any], rows: torch.Tensor,
@@ -333,13 +361,18 @@ class Trainer:
         x, chol = self._predict_factors(self.validation)
         estimates, cov = x.numpy(), self.network.covariance(chol).numpy()
         x_true = self.validation_data.x_true
-        errors = state_error(estimates, x_true)
-        delta, omega = metrics.angle_and_speed_rmse(errors)
+        structure = self.network.structure
+        errors = state_error(estimates, x_true, structure.angle_index)
+        # A detailed model's speeds are in pu and it may hold states the truth has not (NaN).
+        delta, omega = metrics.angle_and_speed_rmse(np.concatenate(
+            [errors[..., structure.angle_index], errors[..., structure.speed_index] * structure.speed_unit_rad_s], -1
+        ))
+        scored = np.flatnonzero(np.all(np.isfinite(x_true), axis=(0, 1)))
+        nees, nll = metrics.nees_and_nll(errors[..., scored], cov[..., scored[:, None], scored])
         with torch.no_grad():
             loss = float(self.loss(x, torch.as_tensor(x_true), chol))
         return {"val_loss": loss, "val_rmse_delta_deg": float(np.rad2deg(delta)), "val_rmse_omega_rad_s": omega,
-                "val_nees_mean": metrics.mean_nees(metrics.nees(errors, cov)),
-                "val_nll": metrics.mean_nll(metrics.gaussian_nll(errors, cov))}
+                "val_nees_mean": metrics.mean_nees(nees), "val_nll": metrics.mean_nll(nll)}
 
     # ------------------------------------------------------------ checkpoints
     def payload(self, epoch: int, history: list[dict[str, Any]], training: Mapping[str, Any],

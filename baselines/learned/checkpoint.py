@@ -224,8 +224,8 @@ def check_structure(trained: ModelStructure, model: ModelLike, where: str = "che
     have = getattr(model, "structure", None)
     if not isinstance(have, ModelStructure):
         raise CheckpointError(
-            f"{where} is a network of the classical envs' swing model (δ and Δω per machine); this env's model is a "
-            f"{type(model).__name__} (a detailed-dynamics env), which the learned estimators do not take"
+            f"{where}: this env's model, a {type(model).__name__}, has no ModelStructure (the sizes and state "
+            "layout a trained network must match), so no learned estimator can run on it"
         )
     if have != trained:
         diff = [

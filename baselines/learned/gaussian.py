@@ -2,12 +2,12 @@
 
 A learned estimator reports its estimate x with an error covariance P, so that NEES and the
 negative log-likelihood score it as they score the filters. A network layer outputs, per
-estimate, ``d (d + 1) / 2`` raw numbers ``r`` for the state dimension ``d = 2n``; they fill a
-lower-triangular factor in units of `ERROR_SCALE`::
+estimate, ``d (d + 1) / 2`` raw numbers ``r`` for the state dimension ``d`` (2n on the
+classical model); they fill a lower-triangular factor in units of `error_scale`::
 
     L[i, i] = exp(clamp(r_diag[i], -LOG_DIAG_BOUND, LOG_DIAG_BOUND))    positive diagonal
     L[i, j] = r_off[(i, j)]                                           for i > j
-    P       = S L L^T S,   S = diag(ERROR_SCALE per state)            (rad, rad/s)
+    P       = S L L^T S,   S = diag(error_scale per state)            (rad, rad/s, pu)
 
 so ``log det P = 2 sum(log S) + 2 sum(log L_ii)`` exactly and every P is positive definite.
 The Gaussian negative log-likelihood of an error e under P is
@@ -27,6 +27,7 @@ the estimate is scored on its RMSE first.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 
@@ -35,6 +36,9 @@ from baselines.learned.torch_model import DTYPE
 #: The unit S of the covariance factor: rad for the rotor angles, rad/s for the speeds (about
 #: the error of a good estimate, so the factor's entries are of order one).
 ERROR_SCALE = (1e-3, 1e-2)
+#: The unit S of every other state of a detailed model (EMFs, fluxes, exciter and governor
+#: states; pu on the machine base): a tenth of the detailed envs' reward scale of these states.
+OTHER_ERROR_SCALE_PU = 1e-3
 #: Bound on the log of a diagonal entry of L: the standard deviations stay within
 #: exp(+-LOG_DIAG_BOUND) of `ERROR_SCALE` (a guard against overflow, far outside what is fitted).
 LOG_DIAG_BOUND = 12.0
@@ -45,9 +49,13 @@ def n_factor_entries(d: int) -> int:
     return d * (d + 1) // 2
 
 
-def error_scale(n_machines: int) -> torch.Tensor:
-    """``S`` as a ``(2n,)`` tensor: `ERROR_SCALE` for the n angles, then the n speeds."""
-    return torch.tensor([ERROR_SCALE[0]] * n_machines + [ERROR_SCALE[1]] * n_machines, dtype=DTYPE)
+def error_scale(state_kinds: Sequence[str], speed_unit_rad_s: float = 1.0) -> torch.Tensor:
+    """``S`` as an ``(N,)`` tensor for states of the kinds ``state_kinds``
+    (`psdse_gym.model.ModelStructure.kinds_of_states`): `ERROR_SCALE` for an angle (rad) and a
+    speed (rad/s, divided by ``speed_unit_rad_s`` for a speed held in pu), `OTHER_ERROR_SCALE_PU`
+    for any other state of a detailed model (EMFs, fluxes, controls: pu)."""
+    unit = {"angle": ERROR_SCALE[0], "speed": ERROR_SCALE[1] / speed_unit_rad_s}
+    return torch.tensor([unit.get(kind, OTHER_ERROR_SCALE_PU) for kind in state_kinds], dtype=DTYPE)
 
 
 def cholesky_from_raw(raw: torch.Tensor, d: int) -> torch.Tensor:
@@ -80,5 +88,5 @@ def gaussian_nll(errors: torch.Tensor, chol: torch.Tensor, scale: torch.Tensor) 
     return 0.5 * white.pow(2).sum(-1) + log_det_half + 0.5 * d * math.log(2 * math.pi)
 
 
-__all__ = ["ERROR_SCALE", "LOG_DIAG_BOUND", "cholesky_from_raw", "covariance", "error_scale", "gaussian_nll",
-           "n_factor_entries"]
+__all__ = ["ERROR_SCALE", "LOG_DIAG_BOUND", "OTHER_ERROR_SCALE_PU", "cholesky_from_raw", "covariance", "error_scale",
+           "gaussian_nll", "n_factor_entries"]

@@ -1,4 +1,9 @@
-"""A model-free recurrent estimator: a GRU over the PMU reports, output [delta, Delta omega] and its covariance.
+"""A model-free recurrent estimator: a GRU over the PMU reports, output the model's state and its covariance.
+
+The state is the env model's: ``[delta, Delta omega]`` per machine on the classical envs, the
+estimator model's whole state on the detailed ones (`psdse_gym.model.ModelStructure.state_kinds`;
+its rotor angles are what the reference below applies to, a state the truth has not is left out
+of the loss).
 
 It never calls the model's f or h; it learns the map from the measurement sequence to the
 machine states from training episodes. Two choices make it generalize across operating
@@ -114,7 +119,10 @@ class GRUNet(nn.Module):
                                   nn.Linear(self.hidden_size, n2))
         self.cov_head = nn.Sequential(nn.Linear(self.hidden_size, self.hidden_size), nn.Tanh(),
                                       nn.Linear(self.hidden_size, n_factor_entries(n2)))
-        self.register_buffer("error_scale", error_scale(structure.n_machines), persistent=False)
+        self.register_buffer(
+            "error_scale", error_scale(structure.kinds_of_states, structure.speed_unit_rad_s), persistent=False
+        )
+        self.register_buffer("angle_index", torch.as_tensor(structure.angle_index), persistent=False)
         with torch.no_grad():  # start at L = I: P = S^2, errors of about ERROR_SCALE
             self.cov_head[-1].weight.mul_(COV_INIT_WEIGHT_SCALE)
             self.cov_head[-1].bias.zero_()
@@ -131,8 +139,8 @@ class GRUNet(nn.Module):
     # ------------------------------------------------------------ carry
     def initial_carry(self, prior_mean: torch.Tensor) -> GRUCarry:
         b = prior_mean.shape[0]
-        n = self.structure.n_machines
-        ref, _ = circular_mean(prior_mean[:, :n], torch.ones_like(prior_mean[:, :n]))
+        angles = prior_mean[:, self.angle_index]
+        ref, _ = circular_mean(angles, torch.ones_like(angles))
         hidden = torch.zeros(self.num_layers, b, self.hidden_size, dtype=DTYPE)
         return GRUCarry(ref=ref, hidden=hidden, steps=torch.zeros(b, dtype=torch.long))
 
@@ -168,22 +176,21 @@ class GRUNet(nn.Module):
     def readout(self, out: torch.Tensor, ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Estimate and covariance factor from the GRU output.
 
-        Returns ``x (..., 2n)`` (``delta = ref + y[:n]``, ``omega = y[n:]``) and the factor
-        ``L (..., 2n, 2n)`` of its error covariance in units of `ERROR_SCALE`
+        Returns ``x (..., N)`` (each rotor angle ``ref + y``, every other state ``y``) and the
+        factor ``L (..., N, N)`` of its error covariance in units of `error_scale`
         (`baselines.learned.gaussian.covariance` gives P).
         """
-        n = self.structure.n_machines
         y = self.out_mean + self.out_std * self.head(out)
-        x = torch.cat([y[..., :n] + ref[..., None], y[..., n:]], dim=-1)
+        x = y.index_add(-1, self.angle_index, ref[..., None].expand(*ref.shape, len(self.angle_index)))
         return x, cholesky_from_raw(self.cov_head(out), self.structure.n_states)
 
     def covariance(self, chol: torch.Tensor) -> torch.Tensor:
-        """The error covariance ``(..., 2n, 2n)`` (rad, rad/s) of a factor from `readout`."""
+        """The error covariance ``(..., N, N)`` (rad, rad/s, pu) of a factor from `readout`."""
         return covariance(chol, self.error_scale)
 
     # ------------------------------------------------------------ running
     def step(self, carry: GRUCarry, z: torch.Tensor, mask: torch.Tensor, stage: torch.Tensor) -> tuple:
-        """One report for a batch: ``(x (B, 2n), L (B, 2n, 2n), new carry)``."""
+        """One report for a batch: ``(x (B, N), L (B, N, N), new carry)``."""
         feats, ref = self.features(carry, z, mask, stage)
         out, hidden = self.gru(torch.relu(self.inp(feats))[:, None, :], carry.hidden)
         x, chol = self.readout(out[:, 0], ref)
@@ -203,7 +210,7 @@ class GRUNet(nn.Module):
 
     def sequence(self, z: torch.Tensor, mask: torch.Tensor, stage: torch.Tensor,
                  prior_mean: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Estimates ``(E, T, 2n)`` and covariance factors ``(E, T, 2n, 2n)`` of whole episodes."""
+        """Estimates ``(E, T, N)`` and covariance factors ``(E, T, N, N)`` of whole episodes."""
         feats, refs = self.sequence_features(z, mask, stage, prior_mean)
         out, _ = self.gru(torch.relu(self.inp(feats)))
         return self.readout(out, refs)
@@ -212,8 +219,8 @@ class GRUNet(nn.Module):
     @torch.no_grad()
     def fit_normalization(self, z: torch.Tensor, mask: torch.Tensor, x_true: torch.Tensor,
                           prior_mean: torch.Tensor) -> None:
-        """Set the input and output normalization from training episodes ``(E, T, .)``."""
-        n = self.structure.n_machines
+        """Set the input and output normalization from training episodes ``(E, T, .)`` (a state the
+        truth has not, NaN in ``x_true``, gets mean 0 and scale 1)."""
         carry = self.initial_carry(prior_mean)
         z_refs, rates, refs = [], [], []
         for k in range(z.shape[1]):
@@ -231,9 +238,24 @@ class GRUNet(nn.Module):
         self.z_std.copy_(torch.sqrt(var).clamp(min=STD_FLOOR))
         self.rate_mean.copy_(rate.mean().reshape(1))
         self.rate_std.copy_(rate.std().clamp(min=STD_FLOOR).reshape(1))
-        target = torch.cat([wrap_angle(x_true[..., :n] - ref[..., None]), x_true[..., n:]], dim=-1)
-        self.out_mean.copy_(target.mean(dim=(0, 1)))
-        self.out_std.copy_(target.std(dim=(0, 1)).clamp(min=STD_FLOOR))
+        target = x_true.clone()
+        target[..., self.angle_index] = wrap_angle(x_true[..., self.angle_index] - ref[..., None])
+        mean, std = _mean_and_std(target.reshape(-1, target.shape[-1]))
+        self.out_mean.copy_(mean)
+        self.out_std.copy_(std.clamp(min=STD_FLOOR))
+
+
+def _mean_and_std(samples: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and (unbiased) standard deviation of ``samples (K, N)`` per column over the finite
+    entries; a column with none gets 0 and 1."""
+    if torch.isfinite(samples).all():
+        return samples.mean(dim=0), samples.std(dim=0)
+    finite = torch.isfinite(samples)
+    count = finite.sum(dim=0)
+    values = torch.where(finite, samples, torch.zeros_like(samples))
+    mean = values.sum(dim=0) / count.clamp(min=1)
+    var = (torch.where(finite, values - mean, torch.zeros_like(samples)) ** 2).sum(dim=0) / (count - 1).clamp(min=1)
+    return torch.where(count > 0, mean, 0.0), torch.where(count > 1, var.sqrt(), 1.0)
 
 
 class GRUEstimator(LearnedEstimator):

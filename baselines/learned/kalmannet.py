@@ -137,7 +137,7 @@ class KalmanNetNet(nn.Module):
                                  nn.Linear(self.hidden_size, n2 * m))
         self.cov_head = nn.Sequential(nn.Linear(self.hidden_size, self.hidden_size), nn.Tanh(),
                                       nn.Linear(self.hidden_size, n_factor_entries(n2)))
-        self.register_buffer("error_scale", error_scale(n), persistent=False)
+        self.register_buffer("error_scale", error_scale(structure.kinds_of_states), persistent=False)
         with torch.no_grad():  # start at L = I: P = S^2, errors of about ERROR_SCALE
             self.cov_head[-1].weight.mul_(COV_INIT_WEIGHT_SCALE)
             self.cov_head[-1].bias.zero_()

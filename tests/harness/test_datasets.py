@@ -126,11 +126,6 @@ def test_overlapping_splits_are_refused():
         SeedSplits(train=range(10, 10), validation=range(30, 35), test=range(0, 5))
 
 
-def test_a_detailed_env_is_refused_where_generation_enters():
-    with pytest.raises(DatasetError, match="'psdse_gym/Kundur-Clean-v1' is a detailed-dynamics env"):
-        generate_dataset("psdse_gym/Kundur-Clean-v1", range(2))
-
-
 def test_generation_in_units_equals_serial_and_resumes_from_its_run_directory(small, tmp_path, monkeypatch):
     """Seed-chunk units (`DatasetUnit`, as on Ray) give the serial arrays; a rerun after a crash
     computes only the chunks whose file is missing."""

@@ -108,6 +108,7 @@ def test_loss_is_the_mse_plus_the_weighted_nll(tiny_trainer):
         float(mse + tiny_trainer.config.nll_weight * nll), rel=ROUND_OFF)
     mean_only = Trainer.__new__(Trainer)
     mean_only.config = tiny_config(tiny_trainer.config.model, nll_weight=0.0)
+    mean_only.network = tiny_trainer.network
     assert float(mean_only.loss(x_hat, x_true, chol)) == float(mse)
 
 
@@ -130,8 +131,9 @@ def test_bad_configs_are_refused():
         TrainConfig(model="gru", lr=float("nan"))
     with pytest.raises(TrainingError, match=r"seed must be an integer >= 0, got -1"):
         TrainConfig(model="gru", seed=-1)
-    with pytest.raises(TrainingError, match="'psdse_gym/Kundur-Clean-v1' is a detailed-dynamics env"):
-        TrainConfig(model="gru", env_id="psdse_gym/Kundur-Clean-v1")
+    with pytest.raises(TrainingError, match="'psdse_gym/Kundur-Clean-v1' is a detailed-dynamics env; KalmanNet"):
+        TrainConfig(model="kalmannet", env_id="psdse_gym/Kundur-Clean-v1")
+    TrainConfig(model="gru", env_id="psdse_gym/Kundur-Clean-v1")  # the GRU needs no model of its own
 
 
 # ---------------------------------------------------------------------- the script

@@ -204,8 +204,9 @@ def test_shipped_checkpoint_runs_in_the_harness(path):
 
 
 @pytest.mark.parametrize("kind", sorted(ESTIMATOR))
-def test_a_detailed_env_is_refused_by_the_learned_estimators_by_name(kind):
-    """They are built on the classical swing model; a detailed env's model is another layout."""
+def test_a_classical_checkpoint_is_refused_on_a_detailed_env_naming_the_layout(kind):
+    """A network of the classical swing model does not fit a detailed model's state layout."""
     env = gym.make("psdse_gym/Kundur-Clean-v1", episode_length_s=0.1)
-    with pytest.raises(CheckpointError, match=r"DetailedSystemModel \(a detailed-dynamics env\)"):
+    fits = r"does not fit this env's model \(n_machines: trained 3, env 4.*state_kinds"
+    with pytest.raises(CheckpointError, match=fits):
         ESTIMATOR[kind].from_env(env, checkpoint=shipped_checkpoint(kind, SHIPPED_CLEAN), allow_other_env=True)

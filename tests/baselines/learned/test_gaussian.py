@@ -58,7 +58,7 @@ def test_wrong_number_of_raw_entries_is_refused():
 def test_covariance_is_s_l_lt_s_and_positive_definite():
     rng = np.random.default_rng(SEED)
     chol = cholesky_from_raw(_raw((7,), 6, rng), 6)
-    scale = error_scale(3)
+    scale = error_scale(("angle",) * 3 + ("speed",) * 3)
     np.testing.assert_array_equal(scale.numpy(), [1e-3] * 3 + [1e-2] * 3)
     p = covariance(chol, scale).numpy()
     s = np.diag(scale.numpy())
@@ -73,7 +73,7 @@ def test_nll_equals_scipy_and_the_harness_metric():
 
     rng = np.random.default_rng(SEED)
     chol = cholesky_from_raw(_raw((2, 3), 6, rng), 6)
-    scale = error_scale(3)
+    scale = error_scale(("angle",) * 3 + ("speed",) * 3)
     errors = torch.as_tensor(rng.standard_normal((2, 3, 6))) * scale
     nll = gaussian_nll(errors, chol, scale).numpy()
     p = covariance(chol, scale).numpy()
@@ -89,7 +89,7 @@ def test_minimizing_the_nll_fits_the_sample_covariance():
     rng = np.random.default_rng(SEED)
     true_std = np.array([2e-3, 5e-4, 3e-2, 1e-2])
     samples = torch.as_tensor(rng.standard_normal((FIT_SAMPLES, 4)) * true_std)
-    scale = error_scale(2)
+    scale = error_scale(("angle",) * 2 + ("speed",) * 2)
     raw = torch.zeros(n_factor_entries(4), dtype=torch.float64, requires_grad=True)
     optimizer = torch.optim.Adam([raw], lr=0.1)
     for _ in range(FIT_STEPS):
