@@ -142,10 +142,15 @@ class EKFUI(KalmanEstimator):
         x = self.x_prior
         H = model.h_jacobian(x, report.stage) * mask[..., None]
         y = np.where(mask, model.residual_z(report.z, model.h(x, report.stage)), 0.0)
-        umv = ~self._first
+        # A row whose prediction is not finite (a diverged estimate run through f) is left to the
+        # base class's divergence recovery: its estimate becomes NaN and it restarts from the prior.
+        broken = ~(np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(self.P_prior), axis=(1, 2))
+                   & np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(y), axis=1))
+        self.x[broken] = np.nan
+        umv = ~self._first & ~broken
         if umv.any():
             umv &= self._input_update(report, H, y, umv)
-        plain = ~umv
+        plain = ~umv & ~broken
         self.diagnostics["input_fallbacks"] += int(np.sum(plain & ~self._first))
         if plain.any():
             self._augmented_update(plain, H, y, r)
@@ -175,8 +180,10 @@ class EKFUI(KalmanEstimator):
         self.diagnostics["pd_recoveries"] += int(repaired.sum())
         s_inv_fd = cho_solve(chol_s, Fd)
         info = symmetrize(mT(Fd) @ s_inv_fd)
-        eig = np.linalg.eigvalsh(info)
-        ok = eig[:, 0] > INPUT_RANK_RTOL * np.maximum(eig[:, -1], 0.0)
+        finite = np.all(np.isfinite(info), axis=(1, 2))
+        eig = np.zeros(info.shape[:2])
+        eig[finite] = np.linalg.eigvalsh(info[finite])
+        ok = finite & (eig[:, 0] > INPUT_RANK_RTOL * np.maximum(eig[:, -1], 0.0))
         done = np.zeros_like(rows)
         if not ok.any():
             return done

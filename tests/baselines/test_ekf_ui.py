@@ -189,3 +189,22 @@ def test_consistent_on_the_detailed_unknown_input_model_with_frequency_channels(
     ui, ekf = result["ekf-ui"], result["ekf"]
     assert ui.nees_dof == 28 and 0.85 * ui.nees_dof <= ui.nees_mean <= 1.15 * ui.nees_dof
     assert ui.divergence_rate == 0.0 and ui.rmse_delta_deg < 1.2 * ekf.rmse_delta_deg
+
+
+def test_a_diverged_row_restarts_from_the_prior_and_the_others_go_on():
+    """A row whose prediction is not finite (here: an overflowing f) is re-initialized and counted;
+    the other rows' estimates are those of a run without it."""
+    rng = np.random.default_rng(4)
+    model = LinearInputModel(rng, batch_size=3, feedthrough=False)
+    obs, _ = simulate(model, rng, 8)
+    clean, _ = run_estimator(EKFUI(model), obs)
+    broken = EKFUI(model)
+    f = model.f
+    model.f_jacobian = lambda x, stage: (
+        np.where(np.arange(len(x))[:, None] == 1, np.inf, f(x, stage)),
+        np.broadcast_to(model.a, (len(x), *model.a.shape)).copy(),
+    )
+    actions, _ = run_estimator(broken, obs)
+    assert broken.diagnostics["divergences"] == 7
+    np.testing.assert_array_equal(actions[1:, 1], np.broadcast_to(model.prior_mean[1], (7, model.n_states)))
+    np.testing.assert_allclose(actions[:, [0, 2]], clean[:, [0, 2]], rtol=1e-12, atol=1e-14)
