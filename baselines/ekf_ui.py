@@ -149,14 +149,34 @@ class EKFUI(KalmanEstimator):
         self.x[broken] = np.nan
         umv = ~self._first & ~broken
         if umv.any():
-            umv &= self._input_update(report, H, y, umv)
+            umv &= self._guarded(lambda rows: self._input_update(report, H, y, rows), umv)
         plain = ~umv & ~broken
         self.diagnostics["input_fallbacks"] += int(np.sum(plain & ~self._first))
         if plain.any():
-            self._augmented_update(plain, H, y, r)
+            self._guarded(lambda rows: self._augmented_update(rows, H, y, r), plain)
         self._first[:] = False
         self.H, self.y = H, y
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
+
+    def _guarded(self, update, rows: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """``update(rows)`` (it returns the rows it did, or None for all); if a factorization fails
+        (a far-diverged row), row by row, and a row whose own update fails gets a NaN estimate (the
+        base class's divergence recovery restarts it) and counts as done."""
+        try:
+            done = update(rows)
+            return rows.copy() if done is None else done
+        except np.linalg.LinAlgError:
+            done = np.zeros_like(rows)
+            for i in np.flatnonzero(rows):
+                one = np.zeros_like(rows)
+                one[i] = True
+                try:
+                    result = update(one)
+                    done[i] = True if result is None else bool(result[i])
+                except np.linalg.LinAlgError:
+                    self.x[i] = np.nan
+                    done[i] = True
+            return done
 
     def _augmented_update(self, rows: NDArray[np.bool_], H: NDArray, y: NDArray, r: NDArray) -> None:
         """The EKF's update of ``rows`` on the whole state, inputs as states (the model's prior or walk)."""

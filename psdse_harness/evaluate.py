@@ -27,7 +27,7 @@ from psdse_harness.sweep import SweepConfig, SweepOutcome, batch_envs, run_units
 from psdse_harness.units import UnitOutput, spec_digest
 from psdse_gym import metrics
 from psdse_gym.envs.registration import canonical_kwargs
-from psdse_gym.dynamics.state import state_error
+from psdse_gym.envs.report_engine import action_error
 from psdse_gym.envs.view import EstimatorView
 from psdse_gym.errors import PsdseError
 
@@ -85,7 +85,7 @@ def run_episodes(
         elapsed += time.perf_counter() - start
         action = np.asarray(action, dtype=float).reshape(e, d)
         cov = getattr(estimator, "covariance", None)
-        errors[:, k] = state_error(action, truth[:, k], engine.angle_index)
+        errors[:, k] = action_error(action, truth[:, k], engine.angle_index)  # as the env scores it
         estimates[:, k] = action
         if cov is not None:
             cov = np.asarray(cov).reshape(e, d, d)

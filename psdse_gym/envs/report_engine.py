@@ -36,6 +36,14 @@ ACTION_BOUND = 1e3
 STEP_INFO_KEYS = ("t_s", "report", "stage")
 
 
+def action_error(actions: NDArray, truth: NDArray, angle_index: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
+    """The scored error of ``actions (..., N)`` against ``truth``: the action clipped to
+    ``+-ACTION_BOUND`` (Gymnasium's ClipAction semantics: an entry beyond the Box is scored as the
+    bound, so a diverging estimate gets a finite error and reward, not an overflow to -inf), minus
+    the truth, angles wrapped. The env and the harness's referee both score with it."""
+    return state_error(np.clip(actions, -ACTION_BOUND, ACTION_BOUND), truth, angle_index)
+
+
 class ReportEngine:
     """Observation, scoring and the episode's truth over B slots (see the module docstring)."""
 
@@ -119,10 +127,7 @@ class ReportEngine:
         of the clipped action).
         """
         k = self.k[rows]
-        truth = self.x_true[rows, k]
-        # Gymnasium's ClipAction semantics: an entry beyond the Box is scored as the bound, so a
-        # diverging estimate gets a finite (bounded) reward and error, not an overflow to -inf.
-        err = state_error(np.clip(actions, -ACTION_BOUND, ACTION_BOUND), truth, self.angle_index)
+        err = action_error(actions, self.x_true[rows, k], self.angle_index)
         self.errors[rows, k] = err
         scored = self.scored_index
         # Contiguous: an indexed copy can come out in another memory order, and the mean's summation
@@ -130,7 +135,7 @@ class ReportEngine:
         reward = -np.mean(np.ascontiguousarray(err[:, scored] / self.reward_scale_per_state[scored]) ** 2, axis=1)
         info = {"t_s": self.t_s[k], "report": k.copy(), "stage": self.stage[rows, k].copy()}
         if self.config.reveal_truth:
-            info["true_state"] = truth.copy()
+            info["true_state"] = self.x_true[rows, k].copy()
         return reward, info
 
     def advance(self, rows: NDArray[np.int64]) -> NDArray[np.bool_]:

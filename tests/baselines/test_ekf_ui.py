@@ -208,3 +208,25 @@ def test_a_diverged_row_restarts_from_the_prior_and_the_others_go_on():
     assert broken.diagnostics["divergences"] == 7
     np.testing.assert_array_equal(actions[1:, 1], np.broadcast_to(model.prior_mean[1], (7, model.n_states)))
     np.testing.assert_allclose(actions[:, [0, 2]], clean[:, [0, 2]], rtol=1e-12, atol=1e-14)
+
+
+def test_a_row_whose_factorization_fails_restarts_and_the_others_go_on():
+    """A far-diverged row can break a factorization with finite numbers; only that row restarts."""
+    rng = np.random.default_rng(5)
+    model = LinearInputModel(rng, batch_size=3, feedthrough=False)
+    obs, _ = simulate(model, rng, 6)
+    clean, _ = run_estimator(EKFUI(model), obs)
+    filt = EKFUI(model)
+    original = filt._input_update
+
+    def failing(report, H, y, rows):  # as if row 1's input information had no Cholesky factor
+        if rows[1]:
+            raise np.linalg.LinAlgError("Matrix is not positive definite")
+        return original(report, H, y, rows)
+
+    filt._input_update = failing
+    actions, _ = run_estimator(filt, obs)
+    # Reports 1, 3, 5 fail; a restarted row's next report is a first report (no input update).
+    assert filt.diagnostics["divergences"] == 3
+    np.testing.assert_array_equal(actions[[1, 3, 5], 1], np.broadcast_to(model.prior_mean[1], (3, model.n_states)))
+    np.testing.assert_allclose(actions[:, [0, 2]], clean[:, [0, 2]], rtol=1e-12, atol=1e-14)

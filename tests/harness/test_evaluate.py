@@ -123,3 +123,22 @@ def test_diagnostics_of_batches_are_merged_by_kind():
         weights=[3, 1],
     )
     assert merged == {"resamples": 4.0, "ess_mean": 17.5, "ess_min": 2.0}
+
+
+class Runaway(Frozen):
+    """The prior mean, its speeds 1e6 rad/s off from report 2 on: a finite estimate beyond the action Box."""
+
+    def estimate(self, obs):
+        x = self.model.prior_mean.copy()
+        if float(np.asarray(obs["t_s"]).reshape(-1)[0]) > 1.5 / 60:
+            x[:, x.shape[1] // 2:] += 1e6
+        return x
+
+
+def test_an_estimate_beyond_the_action_box_is_scored_as_the_env_scores_it():
+    """The env clips an action to +-ACTION_BOUND before scoring it; the referee does the same (it
+    checks its errors against the env's end-of-episode errors, so a mismatch would raise)."""
+    from psdse_gym.envs.report_engine import ACTION_BOUND
+
+    r = evaluate(ENV, {"runaway": Runaway.from_env}, episodes=2, seed=5, **SHORT).estimators["runaway"]
+    assert ACTION_BOUND * 0.9 < r.rmse_omega_rad_s < ACTION_BOUND * 1.1
