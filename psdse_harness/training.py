@@ -186,25 +186,18 @@ def covariance_loss(
     return gaussian_nll(errors, chol, scale).mean() / errors.shape[-1]
 
 
-def _classical(structure: ModelStructure | None) -> bool:
-    return structure is None or not structure.state_kinds
-
-
 def _loss_scale(x_true: torch.Tensor, structure: ModelStructure | None) -> torch.Tensor:
     """The scale of each state (`baselines.learned.gaussian.error_scale`) ``(N,)``."""
-    if _classical(structure):
+    if structure is None:  # the classical layout: n angles, then n speeds
         n = x_true.shape[-1] // 2
         return error_scale(("angle",) * n + ("speed",) * n)
-    return error_scale(structure.state_kinds, structure.speed_unit_rad_s)
+    return error_scale(structure.kinds_of_states, structure.speed_unit_rad_s)
 
 
 def _state_error(x_hat: torch.Tensor, x_true: torch.Tensor, structure: ModelStructure | None = None) -> torch.Tensor:
     """``x_hat - x_true`` with the angle entries wrapped (`psdse_gym.dynamics.state.state_error` in torch)."""
     diff = x_hat - x_true
-    if _classical(structure):
-        n = x_true.shape[-1] // 2
-        return torch.cat([wrap_angle(diff[..., :n]), diff[..., n:]], dim=-1)
-    angles = torch.as_tensor(structure.angle_index)
+    angles = torch.arange(x_true.shape[-1] // 2) if structure is None else torch.as_tensor(structure.angle_index)
     return diff.index_copy(-1, angles, wrap_angle(diff[..., angles]))
 
 

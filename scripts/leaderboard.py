@@ -39,19 +39,21 @@ from psdse_harness.units import SweepError
 from psdse_gym.detailed_model import ESTIMATOR_MODELS
 from psdse_gym.envs.tasks import DETAILED_SYSTEMS, DETAILED_TASK_NAMES, SYSTEMS, TASKS
 
+#: The estimator models each estimator of the detailed board is limited to (the rest run on all).
+#: The EKF-UI needs a model with unknown inputs, which only the detailed envs offer.
+DETAILED_ESTIMATOR_MODELS = {"ekf-ui": ("unknown-input",)}
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
-#: as native) and the EKF-UI (it needs a model with unknown inputs, which only the detailed envs
-#: offer). Learned estimators need a checkpoint trained for the task; add them by name.
+#: as native) and those limited to a detailed estimator model. Learned estimators need a
+#: checkpoint trained for the task; add them by name.
 DEFAULT_ESTIMATORS = tuple(
     name for name, (target, _) in ESTIMATORS.items()
-    if not name.endswith("-filterpy") and not target.startswith("baselines.learned") and name != "ekf-ui"
+    if not name.endswith("-filterpy") and not target.startswith("baselines.learned")
+    and name not in DETAILED_ESTIMATOR_MODELS
 )
 #: Estimators on the detailed board: the model-based filters that take any model (the tuned-Q,
 #: adaptive and decentralized variants are built for the classical swing model), and the EKF with
 #: unknown inputs on the model that has them.
 DETAILED_ESTIMATORS = ("ekf", "ukf", "ckf", "enkf", "pf", "robust-ukf", "ekf-ui")
-#: The estimator models each estimator of the detailed board is limited to (the rest run on all).
-DETAILED_ESTIMATOR_MODELS = {"ekf-ui": ("unknown-input",)}
 #: The particle filter runs on the detailed board's estimator models of at most this many states:
 #: its particles cannot cover the 44 to 123 states of the others (on Kundur's exact model, 20
 #: episodes: mean NEES 1.5e7 against 52, delta RMSE 3.7x the UKF's, at 16x its time).

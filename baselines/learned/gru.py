@@ -247,15 +247,13 @@ class GRUNet(nn.Module):
 
 def _mean_and_std(samples: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean and (unbiased) standard deviation of ``samples (K, N)`` per column over the finite
-    entries; a column with none gets 0 and 1."""
-    if torch.isfinite(samples).all():
-        return samples.mean(dim=0), samples.std(dim=0)
+    entries; a column with fewer than two gets 0 and 1."""
     finite = torch.isfinite(samples)
     count = finite.sum(dim=0)
-    values = torch.where(finite, samples, torch.zeros_like(samples))
-    mean = values.sum(dim=0) / count.clamp(min=1)
-    var = (torch.where(finite, values - mean, torch.zeros_like(samples)) ** 2).sum(dim=0) / (count - 1).clamp(min=1)
-    return torch.where(count > 0, mean, 0.0), torch.where(count > 1, var.sqrt(), 1.0)
+    mean = torch.nanmean(samples, dim=0)
+    squares = torch.where(finite, samples - mean, torch.zeros_like(samples)) ** 2
+    std = torch.sqrt(squares.sum(dim=0) / (count - 1).clamp(min=1))
+    return torch.where(count > 1, mean, 0.0), torch.where(count > 1, std, 1.0)
 
 
 class GRUEstimator(LearnedEstimator):

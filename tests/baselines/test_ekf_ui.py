@@ -191,42 +191,48 @@ def test_consistent_on_the_detailed_unknown_input_model_with_frequency_channels(
     assert ui.divergence_rate == 0.0 and ui.rmse_delta_deg < 1.2 * ekf.rmse_delta_deg
 
 
+def run_with_row_1_broken(n_reports: int, break_row_1) -> tuple[EKFUI, NDArray, LinearInputModel]:
+    """A 3-episode run with ``break_row_1(model, filter)`` applied: ``(filter, actions, model)``,
+    after checking that rows 0 and 2 are those of the same run unbroken."""
+    rng = np.random.default_rng(4)
+    model = LinearInputModel(rng, batch_size=3, feedthrough=False)
+    obs, _ = simulate(model, rng, n_reports)
+    clean, _ = run_estimator(EKFUI(model), obs)
+    filt = EKFUI(model)
+    break_row_1(model, filt)
+    actions, _ = run_estimator(filt, obs)
+    np.testing.assert_allclose(actions[:, [0, 2]], clean[:, [0, 2]], rtol=1e-12, atol=1e-14)  # the others go on
+    return filt, actions, model
+
+
 def test_a_diverged_row_restarts_from_the_prior_and_the_others_go_on():
     """A row whose prediction is not finite (here: an overflowing f) is re-initialized and counted;
     the other rows' estimates are those of a run without it."""
-    rng = np.random.default_rng(4)
-    model = LinearInputModel(rng, batch_size=3, feedthrough=False)
-    obs, _ = simulate(model, rng, 8)
-    clean, _ = run_estimator(EKFUI(model), obs)
-    broken = EKFUI(model)
-    f = model.f
-    model.f_jacobian = lambda x, stage: (
-        np.where(np.arange(len(x))[:, None] == 1, np.inf, f(x, stage)),
-        np.broadcast_to(model.a, (len(x), *model.a.shape)).copy(),
-    )
-    actions, _ = run_estimator(broken, obs)
-    assert broken.diagnostics["divergences"] == 7
+    def overflow(model, filt):
+        f = model.f
+        model.f_jacobian = lambda x, stage: (
+            np.where(np.arange(len(x))[:, None] == 1, np.inf, f(x, stage)),
+            np.broadcast_to(model.a, (len(x), *model.a.shape)).copy(),
+        )
+
+    filt, actions, model = run_with_row_1_broken(8, overflow)
+    assert filt.diagnostics["divergences"] == 7
     np.testing.assert_array_equal(actions[1:, 1], np.broadcast_to(model.prior_mean[1], (7, model.n_states)))
-    np.testing.assert_allclose(actions[:, [0, 2]], clean[:, [0, 2]], rtol=1e-12, atol=1e-14)
 
 
 def test_a_row_whose_factorization_fails_restarts_and_the_others_go_on():
     """A far-diverged row can break a factorization with finite numbers; only that row restarts."""
-    rng = np.random.default_rng(5)
-    model = LinearInputModel(rng, batch_size=3, feedthrough=False)
-    obs, _ = simulate(model, rng, 6)
-    clean, _ = run_estimator(EKFUI(model), obs)
-    filt = EKFUI(model)
-    original = filt._input_update
+    def fail_factorization(model, filt):  # as if row 1's input information had no Cholesky factor
+        original = filt._input_update
 
-    def failing(report, H, y, rows):  # as if row 1's input information had no Cholesky factor
-        if rows[1]:
-            raise np.linalg.LinAlgError("Matrix is not positive definite")
-        return original(report, H, y, rows)
+        def failing(report, H, y, rows):
+            if rows[1]:
+                raise np.linalg.LinAlgError("Matrix is not positive definite")
+            return original(report, H, y, rows)
 
-    filt._input_update = failing
-    actions, _ = run_estimator(filt, obs)
+        filt._input_update = failing
+
+    filt, actions, model = run_with_row_1_broken(6, fail_factorization)
     # Reports 1, 3, 5 fail; a restarted row's next report is a first report (no input update).
     assert filt.diagnostics["divergences"] == 3
     np.testing.assert_array_equal(actions[[1, 3, 5], 1], np.broadcast_to(model.prior_mean[1], (3, model.n_states)))
-    np.testing.assert_allclose(actions[:, [0, 2]], clean[:, [0, 2]], rtol=1e-12, atol=1e-14)
