@@ -68,6 +68,8 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "robust-ukf": ("baselines.robust_ukf:RobustUKF", {}),
     # unknown inputs re-estimated every report (Ghahremani & Kamwa 2011); needs a model with inputs
     "ekf-ui": ("baselines.ekf_ui:EKFUI", {}),
+    # one EKF per candidate network, mixed by their probabilities; needs an UnknownSwitching task
+    "imm": ("baselines.imm:IMM", {}),
     # Q estimated from the innovations as the episode runs (Akhlaghi, Zhou & Huang 2017, alpha = 0.3)
     "ekf-adaptive-q": ("baselines.ekf:EKF", {"adaptive_process_noise": ADAPTIVE_Q_FORGETTING}),
     "ukf-adaptive-q": ("baselines.ukf:UKF", {"adaptive_process_noise": ADAPTIVE_Q_FORGETTING}),

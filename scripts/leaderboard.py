@@ -42,13 +42,17 @@ from psdse_gym.envs.tasks import DETAILED_SYSTEMS, DETAILED_TASK_NAMES, SYSTEMS,
 #: The estimator models each estimator of the detailed board is limited to (the rest run on all).
 #: The EKF-UI needs a model with unknown inputs, which only the detailed envs offer.
 DETAILED_ESTIMATOR_MODELS = {"ekf-ui": ("unknown-input",)}
+#: The tasks an estimator is limited to: the IMM needs the candidate networks of a task without
+#: stage telemetry. It runs one EKF per candidate (16 on Kundur, 75 on the detailed 39-bus system),
+#: so it is on no board by default: name it with --estimators where the candidates are few.
+ESTIMATOR_TASKS = {"imm": ("UnknownSwitching",)}
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
-#: as native) and those limited to a detailed estimator model. Learned estimators need a
-#: checkpoint trained for the task; add them by name.
+#: as native) and those limited to a detailed estimator model or to some tasks. Learned
+#: estimators need a checkpoint trained for the task; add them by name.
 DEFAULT_ESTIMATORS = tuple(
     name for name, (target, _) in ESTIMATORS.items()
     if not name.endswith("-filterpy") and not target.startswith("baselines.learned")
-    and name not in DETAILED_ESTIMATOR_MODELS
+    and name not in DETAILED_ESTIMATOR_MODELS and name not in ESTIMATOR_TASKS
 )
 #: Estimators on the detailed board: the model-based filters that take any model (the tuned-Q,
 #: adaptive and decentralized variants are built for the classical swing model), and the EKF with
@@ -255,7 +259,10 @@ def run(args: Args) -> tuple[dict[str, dict[str, dict[str, float]]], dict[str, s
 
 def _on_board(label: str, env_id: str, extra: dict) -> bool:
     """Whether an estimator runs in a column: the particle filter only on small estimator models,
-    the EKF-UI only on the model with unknown inputs (`DETAILED_ESTIMATOR_MODELS`)."""
+    the EKF-UI only on the model with unknown inputs (`DETAILED_ESTIMATOR_MODELS`), the IMM only on
+    the tasks without stage telemetry (`ESTIMATOR_TASKS`)."""
+    if label in ESTIMATOR_TASKS and not any(f"-{task}-" in env_id for task in ESTIMATOR_TASKS[label]):
+        return False
     if "estimator_model" not in extra:
         return True
     if extra["estimator_model"] not in DETAILED_ESTIMATOR_MODELS.get(label, ESTIMATOR_MODELS):
@@ -315,7 +322,7 @@ def to_markdown(
             "GENCLS machines, no controls (its angle is E''s, not the rotor's: δ is not scored, `nan`); "
             "**unknown-input** the plant's machines, no exciter or governor model, E_fd and P_m estimated. "
             f"A dash: the particle filter runs on estimator models of at most {PF_MAX_STATES} states, the EKF-UI "
-            "on the unknown-input model only.",
+            "on the unknown-input model only, the IMM on UnknownSwitching only.",
         ]
     return "\n".join(lines) + "\n"
 

@@ -148,3 +148,13 @@ def test_the_detailed_board_runs_the_ekf_ui_on_the_unknown_input_model_only(lead
     assert "--frequency" in (tmp_path / "leaderboard.md").read_text(encoding="utf-8")  # the command that made it
     with pytest.raises(SystemExit, match="--frequency needs --detailed"):
         leaderboard.main(["--systems", "WSCC9", "--frequency", "--out-dir", str(tmp_path / "classical")])
+
+
+def test_the_imm_runs_on_the_tasks_without_stage_telemetry_only(leaderboard, tmp_path):
+    argv = ["--systems", "WSCC9", "--tasks", "Clean", "UnknownSwitching", "--estimators", "ekf", "imm",
+            "--episodes", "1", "--episode-length-s", BOARD_EPISODE_S, "--out-dir", str(tmp_path)]
+    assert leaderboard.main(argv) == 0
+    with (tmp_path / "leaderboard.csv").open(encoding="utf-8") as handle:
+        cells = {(r["task"], r["estimator"]) for r in csv.DictReader(handle)}
+    assert cells == {(TASKS["Clean"].env_id("WSCC9"), "ekf"), (TASKS["UnknownSwitching"].env_id("WSCC9"), "ekf"),
+                     (TASKS["UnknownSwitching"].env_id("WSCC9"), "imm")}
