@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.base import RESTART_TIME_S, Estimator, EstimatorError, ModelLike, Report
+from baselines.base import Estimator, EstimatorError, ModelLike, Report
 from baselines.ekf import EKF
 from baselines.linalg import cholesky_pd, symmetrize
 
@@ -75,8 +75,8 @@ class IMM(Estimator):
         stay = 1.0 - self.switch_probability
         move = self.switch_probability / (k - 1) if k > 1 else 0.0
         self.transition = np.full((k, k), move) + np.eye(k) * (stay - move)  # [from, to]
-        self._ekf_kwargs = ekf_kwargs
         self.bank = EKF(self._bank_model(), **ekf_kwargs)
+        self._bank_started = False
         self.mode_probability = np.zeros((b, k))
         self.x = np.zeros((b, model.n_states))
         self.P = np.tile(np.eye(model.n_states), (b, 1, 1))
@@ -85,44 +85,39 @@ class IMM(Estimator):
         """The candidates' model with each episode's row repeated K times (row ``b K + j``: mode j)."""
         return self.model.candidates.take(np.repeat(np.arange(self.model.batch_size), self.n_modes))
 
-    def _bank_observation(self, obs: dict[str, Any], report: Report) -> dict[str, Any]:
-        """The report for every mode of every episode, each row's stage its mode."""
-        k = self.n_modes
-        return {"z": np.repeat(report.z, k, axis=0), "mask": np.repeat(report.mask, k, axis=0),
-                "stage": np.tile(np.arange(k), self.model.batch_size), "t_s": np.repeat(report.t_s, k)}
-
-    # ------------------------------------------------------------ public API
-    def reset(self, obs: dict[str, Any], info: dict[str, Any] | None = None) -> NDArray[np.float64]:
-        report = self._read(obs)
-        self.diagnostics = self._new_diagnostics()
-        self.bank.model = self._bank_model()  # the env rewrote the candidates at its reset
-        self.bank.reset(self._bank_observation(obs, report))
-        self._initialize(np.ones(self.model.batch_size, dtype=bool))
-        self._weigh()
-        return self._finish(report)
-
-    def estimate(self, obs: dict[str, Any]) -> NDArray[np.float64]:
-        if self._stage is None:
-            raise EstimatorError("estimate() called before reset()")
-        report = self._read(obs)
-        restart = report.t_s <= RESTART_TIME_S
-        if restart.any():  # new episodes (vector env autoreset): their candidates are new too
-            self.bank.model = self._bank_model()
-            self._initialize(restart)
-            self.diagnostics["restarts"] += int(restart.sum())
-        self._mix(~restart)
-        self.bank.estimate(self._bank_observation(obs, report))
-        self._weigh()
-        return self._finish(report)
-
-    # ------------------------------------------------------------ IMM steps
+    # ------------------------------------------------------------ Estimator hooks
     def _initialize(self, rows: NDArray[np.bool_]) -> None:
-        """Every episode starts in the pre-disturbance network (mode 0)."""
+        """Every episode starts in the pre-disturbance network (mode 0). New episodes (a reset, the
+        vector env's autoreset) come with new candidates: the bank's model is taken again."""
+        self.bank.model = self._bank_model()
         self.mode_probability[rows] = 0.0
         self.mode_probability[rows, 0] = 1.0
         self.x[rows] = self.model.prior_mean[rows]
         self.P[rows] = self.model.prior_cov[rows]
 
+    def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
+        """The interaction step; each mode's EKF predicts inside `_update` (with its own network)."""
+        self._mix(~restart)
+
+    def _update(self, report: Report) -> None:
+        """Every mode's EKF on the report (its own network), then the modes' probabilities."""
+        k = self.n_modes
+        bank_obs = {"z": np.repeat(report.z, k, axis=0), "mask": np.repeat(report.mask, k, axis=0),
+                    "stage": np.tile(np.arange(k), self.model.batch_size), "t_s": np.repeat(report.t_s, k)}
+        if self._bank_started:  # rows at t = 0 (a reset, an autoreset) restart inside the bank
+            self.bank.estimate(bank_obs)
+        else:
+            self.bank.reset(bank_obs)
+            self._bank_started = True
+        self._weigh()
+
+    def _state(self) -> NDArray[np.float64]:
+        return self.x
+
+    def _cov(self) -> NDArray[np.float64]:
+        return self.P
+
+    # ------------------------------------------------------------ IMM steps
     def _modes(self, a: NDArray) -> NDArray:
         """``(B K, ...)`` bank rows as ``(B, K, ...)``."""
         return a.reshape(self.model.batch_size, self.n_modes, *a.shape[1:])
@@ -167,16 +162,3 @@ class IMM(Estimator):
         d = dx - mean[:, None]
         self.P = symmetrize(np.einsum("bj,bjmn->bmn", self.mode_probability, P)
                             + np.einsum("bj,bjm,bjn->bmn", self.mode_probability, d, d))
-
-    # ------------------------------------------------------------ Estimator hooks (the bank does the work)
-    def _predict(self, stage: NDArray[np.int64], restart: NDArray[np.bool_]) -> None:
-        raise NotImplementedError("the IMM's estimate() runs the bank itself")
-
-    def _update(self, report: Report) -> None:
-        raise NotImplementedError("the IMM's estimate() runs the bank itself")
-
-    def _state(self) -> NDArray[np.float64]:
-        return self.x
-
-    def _cov(self) -> NDArray[np.float64]:
-        return self.P
