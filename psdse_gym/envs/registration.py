@@ -101,13 +101,36 @@ NON_ENV_KWARGS = frozenset({"num_envs", "vectorization_mode", "render_mode", "ma
 
 def canonical_kwargs(kwargs: Mapping[str, Any]) -> dict[str, str]:
     """``{name: repr(value)}`` sorted by name: the env arguments' types (numbers, strings,
-    frozen dataclasses) have deterministic reprs, so equal arguments give equal dicts."""
-    return {k: repr(kwargs[k]) for k in sorted(kwargs)}
+    frozen dataclasses) have deterministic reprs, so equal arguments give equal dicts. A whole
+    float reads as the int it equals (``2.0`` and ``2`` make the same env: ``'2'``)."""
+    return {k: _canonical_value(kwargs[k]) for k in sorted(kwargs)}
+
+
+def _canonical_value(value: Any) -> str:
+    if isinstance(value, float) and value.is_integer():
+        return repr(int(value))
+    return repr(value)
+
+
+#: Arguments of the detailed envs whose default makes the same env as leaving them out (the
+#: classical envs take neither), with the values that are that default: canonical env kwargs
+#: leave them out there, so an env made with ``estimator_model="exact"`` (as the detailed board
+#: names every column's model) is the configuration of one made without it.
+DEFAULT_ENV_ARGUMENTS = {"estimator_model": ("exact",), "frequency": (None, False)}
 
 
 def canonical_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, str]:
-    """`canonical_kwargs` of env arguments, without the vector-env-only keys (`NON_ENV_KWARGS`)."""
-    return canonical_kwargs({k: v for k, v in env_kwargs.items() if k not in NON_ENV_KWARGS})
+    """`canonical_kwargs` of env arguments, without the vector-env-only keys (`NON_ENV_KWARGS`)
+    and the arguments at their default (`DEFAULT_ENV_ARGUMENTS`)."""
+    return canonical_kwargs({
+        k: v for k, v in env_kwargs.items()
+        if k not in NON_ENV_KWARGS and not _is_default_argument(k, v)
+    })
+
+
+def _is_default_argument(name: str, value: Any) -> bool:
+    """Whether ``value`` is `DEFAULT_ENV_ARGUMENTS`'s default of ``name`` (same type: ``0`` is not ``False``)."""
+    return any(type(value) is type(d) and value == d for d in DEFAULT_ENV_ARGUMENTS.get(name, ()))
 
 
 def env_identity(env: Any) -> tuple[str | None, dict[str, str]]:

@@ -144,6 +144,31 @@ def test_an_id_of_the_same_configuration_gets_its_checkpoint(tmp_path):
         shipped_checkpoint("gru", "psdse_gym/WSCC9-HeavyTail-v1", directory=tmp_path)
 
 
+def test_a_whole_float_argument_is_the_int_it_equals():
+    """``episode_length_s=2`` (as JSON on the training command line) and ``2.0`` (as the
+    leaderboard passes it) make the same episodes: a checkpoint trained with one runs with the other."""
+    assert canonical_env_kwargs({"episode_length_s": 2.0}) == canonical_env_kwargs({"episode_length_s": 2}) == {
+        "episode_length_s": "2"}
+    assert canonical_env_kwargs({"episode_length_s": 2.5}) == {"episode_length_s": "2.5"}
+    assert canonical_env_kwargs({"frequency": True}) == {"frequency": "True"}
+
+
+def test_a_detailed_argument_at_its_default_is_the_argument_left_out():
+    import inspect
+
+    from psdse_gym.envs.detailed.config import DetailedEnvConfig
+    from psdse_gym.envs.registration import DEFAULT_ENV_ARGUMENTS
+
+    signature = inspect.signature(DetailedEnvConfig.build).parameters
+    for name, defaults in DEFAULT_ENV_ARGUMENTS.items():
+        assert signature[name].default == defaults[0]  # the table is the env's own default
+    kundur = {"case": "kundur", "episode_length_s": 2}
+    assert canonical_env_kwargs({**kundur, "estimator_model": "exact", "frequency": False}) == canonical_env_kwargs(kundur)
+    assert "estimator_model" in canonical_env_kwargs({**kundur, "estimator_model": "two-axis"})
+    assert "frequency" in canonical_env_kwargs({**kundur, "frequency": True})
+    assert "frequency" in canonical_env_kwargs({**kundur, "frequency": 0})  # not False: kept, and refused by the env
+
+
 def test_two_checkpoints_of_one_configuration_are_ambiguous(tmp_path):
     _fake_checkpoint(tmp_path, "WSCC9-Clean-v1-gru.pt", "psdse_gym/WSCC9-Clean-v1")
     _fake_checkpoint(tmp_path, "WSCC9-Other-v1-gru.pt", "psdse_gym/WSCC9-Clean-v1")
