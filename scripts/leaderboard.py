@@ -4,6 +4,7 @@
     python scripts/leaderboard.py                  # all systems, 20 episodes each
     python scripts/leaderboard.py --ray            # the same on a local Ray cluster (or --ray ADDRESS)
     python scripts/leaderboard.py --detailed       # the detailed-dynamics board: every estimator model
+    python scripts/leaderboard.py --summarize docs/leaderboard-detailed/ne39   # a page's every-cell tables
 
 Writes ``runs/leaderboard/leaderboard.md``, ``leaderboard.csv`` and, beside them,
 ``leaderboard.png``: the δ and Δω RMSE of every estimator on every task (log scale, 95 %
@@ -17,6 +18,11 @@ With ``--ray`` (or ``--run-dir``, ``--chunk-episodes``) every (task, estimator, 
 is one unit of `psdse_harness.sweep`, written to ``<out dir>/units/`` as it finishes, so a rerun
 resumes; a unit that keeps failing shows as "failed" in its cell, is listed at the end, and
 the exit status is 1. The numbers equal those of the plain run with the same batch size.
+
+A board page made of several runs (its parts, ``leaderboard-<i>.csv`` beside its markdown)
+gets one table per metric over all their cells with ``--summarize PAGE_DIR``: one row per
+column of the parts (task and estimator model), one column per estimator, the parts each row
+came from; a cell that two parts hold must be the same in both, or the command fails.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import math
+import re
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -94,6 +102,7 @@ class Args:
     chunk_episodes: int = 0
     run_dir: str = ""
     retries: int = 2
+    summarize: str = ""
 
     def resolved(self) -> Args:
         """Fill the sizes that depend on ``--quick``."""
@@ -110,11 +119,13 @@ class Args:
 
     def columns(self) -> list[tuple[str, str, dict]]:
         """``(board key, env id, extra env kwargs)`` of every column: a task, and on the detailed
-        board a task with one estimator model (``"<id> [<model>]"``)."""
+        board a task with one estimator model (``"<id> [<model>]"``, ``"<id> [<model>, frequency]"``
+        with ``--frequency``)."""
         ids = [TASKS[task].env_id(system) for system in self.systems for task in self.tasks]
         if not self.detailed:
             return [(env_id, env_id, {}) for env_id in ids]
-        return [(f"{env_id} [{m}]", env_id, {"estimator_model": m}) for env_id in ids for m in self.estimator_models]
+        tag = ", frequency" if self.frequency else ""
+        return [(f"{env_id} [{m}{tag}]", env_id, {"estimator_model": m}) for env_id in ids for m in self.estimator_models]
 
     def sweep(self) -> SweepConfig | None:
         """The sweep settings, or ``None`` for the plain serial run (no sweep option given)."""
@@ -170,6 +181,10 @@ def parse_args(argv: list[str] | None = None) -> Args:
     )
     p.add_argument("--run-dir", default="", help="folder of the unit files, to resume (default with --ray: --out-dir)")
     p.add_argument("--retries", type=int, default=2, help="times a failing unit is run again before it is reported")
+    p.add_argument(
+        "--summarize", default="", metavar="PAGE_DIR",
+        help="run nothing: write the every-cell tables of the board page in PAGE_DIR from its parts' CSV files",
+    )
     return Args(**vars(p.parse_args(argv))).resolved()
 
 
@@ -342,6 +357,113 @@ def to_csv(board: dict[str, dict[str, dict[str, float]]]) -> str:
     return buffer.getvalue()
 
 
+#: The metrics of a CSV cell that two parts holding it must agree on (the time is as measured).
+SUMMARY_AGREE = tuple(key for key in (
+    "delta_rmse_deg", "delta_rmse_deg_lo", "delta_rmse_deg_hi", "omega_rmse_rad_s", "omega_rmse_rad_s_lo",
+    "omega_rmse_rad_s_hi", "nees_in_band_pct", "nll", "nll_lo", "nll_hi", "diverged_pct",
+))
+#: The markers around a page's every-cell tables (`write_summary` replaces what is between them).
+SUMMARY_BEGIN, SUMMARY_END = "<!-- every cell: begin -->", "<!-- every cell: end -->"
+#: A part's CSV file beside its page's markdown.
+PART_CSV = re.compile(r"leaderboard-(\d+)\.csv")
+
+
+def read_parts(page_dir: Path) -> dict[str, dict[str, tuple[dict[str, float], list[int]]]]:
+    """Every cell of the parts in ``page_dir``: ``{column: {estimator: (cell, [part, ...])}}``.
+
+    A cell held by two parts must agree on `SUMMARY_AGREE` (NaN equals NaN), else `SystemExit`
+    names both; the first part's µs per step is kept.
+    """
+    parts = sorted((int(m.group(1)), path) for path in page_dir.glob("leaderboard-*.csv")
+                   if (m := PART_CSV.fullmatch(path.name)))
+    if not parts:
+        raise SystemExit(f"--summarize {page_dir}: no part CSV files (leaderboard-<i>.csv) there")
+    cells: dict[str, dict[str, tuple[dict[str, float], list[int]]]] = {}
+    for part, path in parts:
+        with path.open(newline="") as f:
+            for record in csv.DictReader(f):
+                column, name = record.pop("task"), record.pop("estimator")
+                cell_ = {key: float(value) for key, value in record.items()}
+                held = cells.setdefault(column, {}).get(name)
+                if held is None:
+                    cells[column][name] = (cell_, [part])
+                    continue
+                first, where = held
+                differ = [k for k in SUMMARY_AGREE
+                          if not (first[k] == cell_[k] or (math.isnan(first[k]) and math.isnan(cell_[k])))]
+                if differ:
+                    raise SystemExit(
+                        f"--summarize {page_dir}: {name} on {column} differs between parts {where[0]} and {part} "
+                        f"in {differ}: a page's parts must agree where they overlap"
+                    )
+                where.append(part)
+    return cells
+
+
+def _column_order(column: str) -> tuple:
+    """Sort key of a board column ``"<id> [<model>[, frequency]]"``: system, task, model, frequency."""
+    env_id, _, tag = column.partition(" [")
+    model, _, extra = tag.rstrip("]").partition(", ")
+    name = env_id.split("/")[-1]
+    task = next((i for i, t in enumerate(DETAILED_TASK_NAMES) if f"-{t}-" in f"-{name}"), len(DETAILED_TASK_NAMES))
+    system = name.split("-")[0]
+    rank = ESTIMATOR_MODELS.index(model) if model in ESTIMATOR_MODELS else len(ESTIMATOR_MODELS)
+    return (system, task, rank, extra, column)
+
+
+def summary_markdown(cells: dict[str, dict[str, tuple[dict[str, float], list[int]]]], command: str) -> str:
+    """The every-cell tables (one per `TABLES` metric) of a page's parts, between `SUMMARY_BEGIN` and `SUMMARY_END`."""
+    columns = sorted(cells, key=_column_order)
+    seen = list(dict.fromkeys(name for column in columns for name in cells[column]))
+    estimators = [e for e in DETAILED_ESTIMATORS if e in seen] + [e for e in seen if e not in DETAILED_ESTIMATORS]
+    lines = [
+        SUMMARY_BEGIN, "", "## Every cell", "",
+        f"Written by `{command}` from the CSV files of the parts below: one row per task and estimator model, "
+        "the parts it comes from in its last column (a cell two parts hold is the same in both, to the last "
+        "digit). A dash: not run there (see the part that holds the row); not scored: the estimator model has no "
+        "such state (the classical angle) or the estimator no covariance. The best δ RMSE of each row is in bold.",
+    ]
+    for number, (title, fmt) in enumerate(TABLES):
+        lines += ["", f"### {title}", "", "| task [estimator model] | " + " | ".join(estimators) + " | parts |",
+                  "|---|" + "---|" * (len(estimators) + 1)]
+        for column in columns:
+            row = cells[column]
+            finite = [e for e in row if not math.isnan(row[e][0]["delta_rmse_deg"])]
+            best = min(finite, key=lambda e: row[e][0]["delta_rmse_deg"]) if finite else None
+            texts = []
+            for name in estimators:
+                text = fmt(row[name][0]) if name in row else "—"
+                text = "not scored" if text.startswith("nan") else text  # e.g. the classical model's δ
+                texts.append(f"**{text}**" if number == 0 and name == best else text)
+            parts = sorted({p for held in row.values() for p in held[1]})
+            label = column.split("/")[-1].replace("-v1", "")
+            lines.append(f"| {label} | " + " | ".join(texts) + " | " + ", ".join(map(str, parts)) + " |")
+    return "\n".join([*lines, "", SUMMARY_END])
+
+
+def write_summary(page_dir: Path) -> Path:
+    """Write the every-cell tables into ``page_dir/leaderboard.md``: in place of the marked ones,
+    else before its first part (its first ``Made by`` line). Returns the page's path."""
+    page = page_dir / "leaderboard.md"
+    if not page.is_file():
+        raise SystemExit(f"--summarize {page_dir}: no leaderboard.md there")
+    text = page.read_text()
+    block = summary_markdown(read_parts(page_dir), f"python scripts/leaderboard.py --summarize {page_dir}")
+    if SUMMARY_BEGIN in text:
+        head, _, rest = text.partition(SUMMARY_BEGIN)
+        _, found, tail = rest.partition(SUMMARY_END)
+        if not found:
+            raise SystemExit(f"--summarize {page_dir}: {page} has {SUMMARY_BEGIN!r} without {SUMMARY_END!r}")
+        text = head + block + tail
+    else:
+        at = text.find("\nMade by ")
+        if at < 0:
+            raise SystemExit(f"--summarize {page_dir}: {page} has no part (a 'Made by' line) to put the tables before")
+        text = text[: at + 1] + block + "\n\n" + text[at + 1 :]
+    write_atomic(page, text)
+    return page
+
+
 #: The board's plot, written beside the markdown (which shows it).
 PLOT_NAME = "leaderboard.png"
 #: The board's plot: one panel per metric, (cell key, axis label).
@@ -411,6 +533,10 @@ def plot(board: dict[str, dict[str, dict[str, float] | str | None]], path: Path)
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.summarize:
+        page = write_summary(Path(args.summarize))
+        print(f"wrote the every-cell tables of {page}")
+        return 0
     meta = provenance()  # of the code that runs: the checkout may change during a long run
     try:
         board, failures = run(args)

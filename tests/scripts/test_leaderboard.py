@@ -143,8 +143,8 @@ def test_the_detailed_board_runs_the_ekf_ui_on_the_unknown_input_model_only(lead
     with (tmp_path / "leaderboard.csv").open(encoding="utf-8") as handle:
         cells = {(r["task"], r["estimator"]) for r in csv.DictReader(handle)}
     env_id = TASKS["Clean"].env_id("Kundur")
-    assert cells == {(f"{env_id} [exact]", "ekf"), (f"{env_id} [unknown-input]", "ekf"),
-                     (f"{env_id} [unknown-input]", "ekf-ui")}
+    assert cells == {(f"{env_id} [exact, frequency]", "ekf"), (f"{env_id} [unknown-input, frequency]", "ekf"),
+                     (f"{env_id} [unknown-input, frequency]", "ekf-ui")}  # apart from the columns without them
     assert "--frequency" in (tmp_path / "leaderboard.md").read_text(encoding="utf-8")  # the command that made it
     with pytest.raises(SystemExit, match="--frequency needs --detailed"):
         leaderboard.main(["--systems", "WSCC9", "--frequency", "--out-dir", str(tmp_path / "classical")])
@@ -158,3 +158,57 @@ def test_the_imm_runs_on_the_tasks_without_stage_telemetry_only(leaderboard, tmp
         cells = {(r["task"], r["estimator"]) for r in csv.DictReader(handle)}
     assert cells == {(TASKS["Clean"].env_id("WSCC9"), "ekf"), (TASKS["UnknownSwitching"].env_id("WSCC9"), "ekf"),
                      (TASKS["UnknownSwitching"].env_id("WSCC9"), "imm")}
+
+
+def _detailed_cell(delta_deg: float) -> dict[str, float]:
+    keys = ("delta_rmse_deg", "omega_rmse_rad_s", "nll")
+    cell = {f"{k}{end}": delta_deg * scale for k in keys for end, scale in (("", 1.0), ("_lo", 0.9), ("_hi", 1.1))}
+    return {**cell, "nees_in_band_pct": 50.0, "diverged_pct": 0.0, "us_per_step": 10.0}
+
+
+def _write_part(leaderboard, page_dir: Path, index: int, board: dict) -> None:
+    (page_dir / f"leaderboard-{index}.csv").write_text(leaderboard.to_csv(board), encoding="utf-8")
+
+
+def test_summarize_writes_every_cell_of_a_pages_parts_once(leaderboard, tmp_path):
+    clean, sparse = TASKS["Clean"].env_id("Kundur"), TASKS["Sparse"].env_id("Kundur")
+    _write_part(leaderboard, tmp_path, 0, {
+        f"{sparse} [exact]": {"ekf": _detailed_cell(0.2), "ukf": _detailed_cell(0.1)},
+        f"{clean} [classical]": {"ekf": {**_detailed_cell(0.3), "delta_rmse_deg": math.nan}},
+    })
+    _write_part(leaderboard, tmp_path, 1, {  # overlaps part 0 in one cell, equal there but for the time
+        f"{sparse} [exact]": {"ukf": {**_detailed_cell(0.1), "us_per_step": 99.0}, "ekf-ui": _detailed_cell(0.5)},
+        f"{clean} [unknown-input, frequency]": {"ekf": _detailed_cell(0.4)},
+    })
+    page = tmp_path / "leaderboard.md"
+    page.write_text("# A board\n\nProvenance: two runs.\n\nMade by `part 0`\n\n## δ\n", encoding="utf-8")
+    assert leaderboard.main(["--summarize", str(tmp_path)]) == 0
+    text = page.read_text(encoding="utf-8")
+    assert text.index("Provenance") < text.index(leaderboard.SUMMARY_BEGIN) < text.index(leaderboard.SUMMARY_END)
+    assert text.index(leaderboard.SUMMARY_END) < text.index("Made by `part 0`")
+    block = text[text.index(leaderboard.SUMMARY_BEGIN):text.index(leaderboard.SUMMARY_END)]
+    delta = block.split("### ")[1].splitlines()
+    assert delta[2] == "| task [estimator model] | ekf | ukf | ekf-ui | parts |"
+    # Rows in task order (Clean before Sparse), models in their order; a dash where nothing ran.
+    assert [line.split(" | ")[0] for line in delta[4:] if line] == [
+        "| Kundur-Clean [classical]", "| Kundur-Clean [unknown-input, frequency]", "| Kundur-Sparse [exact]"]
+    assert delta[4] == "| Kundur-Clean [classical] | not scored | — | — | 0 |"
+    assert delta[6] == "| Kundur-Sparse [exact] | 0.200 [0.180, 0.220] | **0.100 [0.090, 0.110]** | 0.500 [0.450, 0.550] | 0, 1 |"
+    timing = block.split("### ")[-1]
+    assert "| 10 | 10 | 10 |" in timing  # the first part's time of a cell both hold
+    assert leaderboard.main(["--summarize", str(tmp_path)]) == 0
+    assert page.read_text(encoding="utf-8") == text  # in place: the marked tables replaced, nothing added
+
+
+def test_summarize_refuses_parts_that_disagree_where_they_overlap(leaderboard, tmp_path):
+    column = f"{TASKS['Clean'].env_id('Kundur')} [exact]"
+    _write_part(leaderboard, tmp_path, 0, {column: {"ekf": _detailed_cell(0.2)}})
+    _write_part(leaderboard, tmp_path, 3, {column: {"ekf": _detailed_cell(0.2 + 1e-9)}})
+    (tmp_path / "leaderboard.md").write_text("# A board\n\nMade by `part 0`\n", encoding="utf-8")
+    with pytest.raises(SystemExit, match=r"ekf on .*Kundur-Clean-v1 \[exact\] differs between parts 0 and 3"):
+        leaderboard.main(["--summarize", str(tmp_path)])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "leaderboard.md").write_text("# A board\n", encoding="utf-8")
+    with pytest.raises(SystemExit, match="no part CSV files"):
+        leaderboard.main(["--summarize", str(empty)])
