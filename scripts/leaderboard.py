@@ -125,7 +125,8 @@ class Args:
         if not self.detailed:
             return [(env_id, env_id, {}) for env_id in ids]
         tag = ", frequency" if self.frequency else ""
-        return [(f"{env_id} [{m}{tag}]", env_id, {"estimator_model": m}) for env_id in ids for m in self.estimator_models]
+        return [(f"{env_id} [{m}{tag}]", env_id, {"estimator_model": m})
+                for env_id in ids for m in self.estimator_models]
 
     def sweep(self) -> SweepConfig | None:
         """The sweep settings, or ``None`` for the plain serial run (no sweep option given)."""

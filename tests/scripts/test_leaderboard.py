@@ -193,7 +193,8 @@ def test_summarize_writes_every_cell_of_a_pages_parts_once(leaderboard, tmp_path
     assert [line.split(" | ")[0] for line in delta[4:] if line] == [
         "| Kundur-Clean [classical]", "| Kundur-Clean [unknown-input, frequency]", "| Kundur-Sparse [exact]"]
     assert delta[4] == "| Kundur-Clean [classical] | not scored | — | — | 0 |"
-    assert delta[6] == "| Kundur-Sparse [exact] | 0.200 [0.180, 0.220] | **0.100 [0.090, 0.110]** | 0.500 [0.450, 0.550] | 0, 1 |"
+    assert delta[6] == ("| Kundur-Sparse [exact] | 0.200 [0.180, 0.220] | **0.100 [0.090, 0.110]** | "
+                        "0.500 [0.450, 0.550] | 0, 1 |")
     timing = block.split("### ")[-1]
     assert "| 10 | 10 | 10 |" in timing  # the first part's time of a cell both hold
     assert leaderboard.main(["--summarize", str(tmp_path)]) == 0

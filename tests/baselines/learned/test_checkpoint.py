@@ -163,7 +163,8 @@ def test_a_detailed_argument_at_its_default_is_the_argument_left_out():
     for name, defaults in DEFAULT_ENV_ARGUMENTS.items():
         assert signature[name].default == defaults[0]  # the table is the env's own default
     kundur = {"case": "kundur", "episode_length_s": 2}
-    assert canonical_env_kwargs({**kundur, "estimator_model": "exact", "frequency": False}) == canonical_env_kwargs(kundur)
+    at_defaults = {**kundur, "estimator_model": "exact", "frequency": False}
+    assert canonical_env_kwargs(at_defaults) == canonical_env_kwargs(kundur)
     assert "estimator_model" in canonical_env_kwargs({**kundur, "estimator_model": "two-axis"})
     assert "frequency" in canonical_env_kwargs({**kundur, "frequency": True})
     assert "frequency" in canonical_env_kwargs({**kundur, "frequency": 0})  # not False: kept, and refused by the env
