@@ -121,11 +121,12 @@ def test_the_ekfs_covariance_collapses_below_the_fast_flux_error_before_any_faul
 
     w, v = np.linalg.eigh(p_ekf[t, row])
     share = (v.T @ e_ekf[t, row]) ** 2 / w  # the NEES by the EKF's principal directions
-    worst = v[:, np.argmax(share)]
-    assert w[np.argmax(share)] < 10 * DETAILED_PROCESS_NOISE_FLOOR  # at the floor
+    j = np.argmax(share)
+    worst, ekf_var = v[:, j], w[j]
+    assert ekf_var < 10 * DETAILED_PROCESS_NOISE_FLOOR  # at the floor
     flux = np.array([name.split(".")[-1] in FLUX_STATES for name in names])
     assert np.sum(worst[flux] ** 2) > 0.8  # a flux direction
     err_ekf, err_ukf = worst @ e_ekf[t, row], worst @ e_ukf[t, row]
     assert 0.5 < err_ukf / err_ekf < 2.0  # the same error in both estimates
-    assert worst @ p_ukf[t, row] @ worst > 100 * w[np.argmax(share)]  # the UKF's variance covers it
-    assert err_ekf**2 > 100 * w[np.argmax(share)]
+    assert err_ekf**2 > 100 * ekf_var
+    assert worst @ p_ukf[t, row] @ worst > 100 * ekf_var  # the UKF's variance covers it
