@@ -330,12 +330,16 @@ class SystemModel(StageSlots):
         prior_mean: NDArray,
         prior_cov: NDArray,
         revealed: int = 0,
+        process_noise_cov: NDArray | None = None,
     ) -> None:
         """Load one episode's model into batch row ``row`` (called by the env at reset).
 
         ``system`` is a batch of one padded to `n_stages` (its event times and phases are
         not copied); ``mats`` and ``available`` have leading ``(S,)``. Stage slots after
         ``revealed`` are hidden (NaN, channels unavailable) until `reveal_stages`.
+        ``process_noise_cov (2n, 2n)`` is the episode's `held_power_noise_cov` if the caller
+        has it already (the env computes it for all the episodes of a reset in one call);
+        otherwise it is computed here.
         """
         for f in fields(SwingSystem):
             if f.name not in ("t_switch_s", "phase", "machine_bus", "v_recon"):
@@ -346,11 +350,16 @@ class SystemModel(StageSlots):
         self.available[row] = available
         self.prior_mean[row] = prior_mean
         self.prior_cov[row] = prior_cov
-        self.process_noise_cov[row] = held_power_noise_cov(
-            system, self.report_interval_s, self.substeps_per_report, self.process_noise_pu
-        )[0]
+        if process_noise_cov is None:
+            process_noise_cov = self.process_noise_cov_of(system)[0]
+        self.process_noise_cov[row] = process_noise_cov
         self.revealed_stages[row] = self.n_stages - 1
         self.hide_stages(row, revealed)
+
+    def process_noise_cov_of(self, system: SwingSystem) -> NDArray[np.float64]:
+        """Q per report ``(B', 2n, 2n)`` of the episodes of ``system`` (a batch of B'), at this
+        model's report interval, sub-steps and power noise (`held_power_noise_cov`)."""
+        return held_power_noise_cov(system, self.report_interval_s, self.substeps_per_report, self.process_noise_pu)
 
     def _stage_arrays(self) -> list[NDArray]:
         return [self.system.y_red, *(getattr(self.mats, f.name) for f in fields(MeasurementMatrices))]

@@ -134,6 +134,22 @@ def test_truth_process_noise_is_the_held_power_noise_q_states():
     np.testing.assert_allclose(np.sqrt(angle), noise_pu * t**2 / (2 * m), rtol=SMALL_SIGNAL_RTOL)
 
 
+@pytest.mark.parametrize("task", [{"model_error": True}, {"stage_telemetry": False}])
+def test_the_envs_batched_q_is_each_episodes_own_to_the_bit(task):
+    # A reset computes Q for all its episodes in one call and hands it to the env's models; each
+    # row must be what a model gives that episode alone (ModelError: the nominal model's system,
+    # not the truth's; without stage telemetry also the candidate networks' model).
+    venv = DSEVectorEnv(num_envs=5, case="wscc9", episode_length_s=0.5, **task)
+    venv.reset(seed=SEED)
+    model = venv.model
+    models = [model, venv.engine._model_stages] + ([model.candidates] if model.candidates is not None else [])
+    for each in models:
+        for row in range(model.batch_size):
+            alone = each.process_noise_cov_of(each.system.take(np.array([row])))[0]
+            np.testing.assert_array_equal(each.process_noise_cov[row], alone)
+    assert not np.array_equal(model.process_noise_cov[0], model.process_noise_cov[1])  # episodes differ
+
+
 def test_measurement_noise_in_the_env_matches_r(env):
     # z - h(x_true) over delivered channels, divided by sqrt(R), has unit std.
     engine, model = env.unwrapped.engine, env.unwrapped.model

@@ -53,10 +53,12 @@ def fill_candidates(
     layout: ChannelLayout,
     prior_mean: np.ndarray,
     prior_cov: np.ndarray,
+    process_noise_cov: np.ndarray | None = None,
 ) -> None:
     """Build the candidate networks of one episode into row ``row`` of ``candidates``, every
     slot revealed: the model's ``case`` at its operating point ``power_flow``, with the machine
-    constants of its ``system`` (a batch of one)."""
+    constants of its ``system`` (a batch of one). ``process_noise_cov`` is the episode's Q where
+    the caller has it (slot 0, the pre-disturbance network, is the one Q is taken at)."""
     base = prefault_config(case, power_flow)
     configs = [base] + [apply_events(case, base, evs, power_flow) for _, evs in events]
     phases = ["pre-fault"] + [phase_of(c) for c in configs[1:]]
@@ -64,4 +66,7 @@ def fill_candidates(
     y_red = np.stack([stage.y_red for stage in schedule.stages])[None]
     networks = dataclasses.replace(system, y_red=y_red, v_recon=np.zeros((1, len(configs), 0, y_red.shape[-1])))
     mats, available = measurement_matrices(case, schedule, layout)
-    candidates.set_episode(row, networks, mats, available, prior_mean, prior_cov, revealed=len(configs) - 1)
+    candidates.set_episode(
+        row, networks, mats, available, prior_mean, prior_cov, revealed=len(configs) - 1,
+        process_noise_cov=process_noise_cov,
+    )

@@ -237,27 +237,25 @@ class EpisodeEngine(ReportEngine):
         cfg = self.config
         n = self.n_machines
         prior_var = np.concatenate([np.full(n, cfg.prior_std[0] ** 2), np.full(n, cfg.prior_std[1] ** 2)])
+        models = [self._model_of(draw) for draw in draws]
+        # Q of every episode in one batched call, not one sensitivity run per episode and model.
+        process_noise_cov = self.model.process_noise_cov_of(stack_systems([system for system, *_ in models]))
         for i, (row, rng, draw) in enumerate(zip(rows, rngs, draws)):
-            model_case = scale_loading(cfg.case, draw.load_scale)
-            model_pf = None
-            if cfg.model_error is None:
-                model_system, model_mats, model_available = draw.system, draw.truth_mats, draw.available
-            else:  # the truth's parameters were perturbed; the model keeps the nominal ones
-                model_pf = self._power_flow(model_case, nominal=draw.load_scale == 1.0)
-                model_system, _, model_mats, model_available = self._schedule_of(model_case, draw.scenario, model_pf)
+            model_system, model_mats, model_available, model_case, model_pf = models[i]
             errors = draw_episode_errors(rng, cfg.pmu, self.layout.sigma, self.n_reports + 1)
             prior_mean = x_true[i, 0] + np.sqrt(prior_var) * rng.standard_normal(2 * n)
             prior_cov = np.diag(prior_var)
+            known = (model_system, model_mats, model_available, prior_mean, prior_cov)
             self._model_stages.set_episode(
-                row, model_system, model_mats, model_available, prior_mean, prior_cov, revealed=cfg.max_stages - 1
+                row, *known, revealed=cfg.max_stages - 1, process_noise_cov=process_noise_cov[i]
             )
-            self.model.set_episode(row, model_system, model_mats, model_available, prior_mean, prior_cov, revealed=0)
+            self.model.set_episode(row, *known, revealed=0, process_noise_cov=process_noise_cov[i])
             if self._candidate_events is not None:
                 if model_pf is None:
                     model_pf = self._power_flow(model_case, nominal=draw.load_scale == 1.0)
                 fill_candidates(
                     self.model.candidates, row, model_case, model_pf, model_system, self._candidate_events,
-                    self.layout, prior_mean, prior_cov,
+                    self.layout, prior_mean, prior_cov, process_noise_cov[i],
                 )
             stage = draw.system.stages_at(self.t_s)[0]
             z_true = _measure_episode(
@@ -277,6 +275,20 @@ class EpisodeEngine(ReportEngine):
             self.k[row] = 0
             self.scenarios[row] = draw.scenario
             self.load_scales[row] = draw.load_scale
+
+    def _model_of(
+        self, draw: _Draw
+    ) -> tuple[SwingSystem, MeasurementMatrices, NDArray[np.bool_], Case, PowerFlowResult | None]:
+        """The estimator's model of a draw: its system, measurement matrices and channels, and the
+        model's case and power flow (None where the truth's serves: no model error)."""
+        cfg = self.config
+        model_case = scale_loading(cfg.case, draw.load_scale)
+        if cfg.model_error is None:
+            return draw.system, draw.truth_mats, draw.available, model_case, None
+        # The truth's parameters were perturbed; the model keeps the nominal ones.
+        model_pf = self._power_flow(model_case, nominal=draw.load_scale == 1.0)
+        model_system, _, model_mats, model_available = self._schedule_of(model_case, draw.scenario, model_pf)
+        return model_system, model_mats, model_available, model_case, model_pf
 
     # ---------------------------------------------------------------- the state
     def state_label(self, j: int) -> str:
