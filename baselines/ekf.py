@@ -66,7 +66,10 @@ class EKF(KalmanEstimator):
 
     Notes
     -----
-    Time update: ``x^- = f(x^+)``, ``P^- = F P^+ F^T + Q`` (symmetrized).
+    Time update: ``x^- = f(x^+)``, ``P^- = F P^+ F^T + Q`` (symmetrized). After an
+    information-form update the posterior is held as ``P^+ = W W^T`` too, and the time update
+    is ``(F W)(F W)^T + Q``: one product with F (W has a zero block) and a symmetric rank
+    update, about 1.25 dense ``N x N`` products where ``F P F^T`` takes 2.
 
     Measurement update, textbook form (Simon 2006, eq. 13.48)::
 
@@ -129,6 +132,11 @@ class EKF(KalmanEstimator):
         b, n, m = model.batch_size, model.n_states, model.n_channels
         self.F = np.tile(np.eye(n), (b, 1, 1))
         self.H = np.zeros((b, m, n))
+        # A square root W of the posterior P = W W^T where the information form left one, as
+        # its blocks ``(A (B, N, k), C_22 (B, N-k, N-k))`` (or None), and the rows it holds for.
+        self._p_root: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._p_root_of: NDArray[np.float64] | None = None  # the P it is the root of (P replaced: stale)
+        self._p_root_rows = np.zeros(b, dtype=bool)
 
     @property
     def S(self) -> NDArray[np.float64]:
@@ -143,8 +151,20 @@ class EKF(KalmanEstimator):
         x_prior, F = linearize(self.x, stage)
         self.F = F
         self.x_prior = x_prior
-        self.P_prior = symmetrize(F @ self.P @ mT(F) + self.Q)  # L Q L^T = Q: additive noise
+        if self._p_root is not None and self.P is self._p_root_of and np.all(self._p_root_rows | restart):
+            # P = W W^T: F P F^T = (F W)(F W)^T, one product and a symmetric rank update (exactly
+            # symmetric) in place of two products; restarted rows are overwritten below.
+            left, c22 = self._p_root
+            k = left.shape[-1]
+            fw = np.concatenate([F @ left, F[..., k:] @ c22], axis=-1)  # F W, W = [A, [0; C_22]]
+            self.P_prior = fw @ mT(fw) + self.Q
+        else:
+            self.P_prior = symmetrize(F @ self.P @ mT(F) + self.Q)  # L Q L^T = Q: additive noise
         self._keep_restarted(restart)
+
+    def _initialize(self, rows: NDArray[np.bool_]) -> None:
+        super()._initialize(rows)
+        self._p_root_rows[rows] = False
 
     def _update(self, report: Report) -> None:
         model, mask = self.model, report.mask
@@ -161,11 +181,18 @@ class EKF(KalmanEstimator):
         if self.update == "information" or (self.update == "auto" and model.n_channels >= n_lead):
             dx, P_post, gain = information_update(chol_p, H[..., :n_lead], y, r)
             # A row with nothing delivered keeps its prediction exactly (as the standard form does).
-            self.P = np.where(mask.any(axis=1)[:, None, None], P_post, P)
+            delivered = mask.any(axis=1)[:, None, None]
+            self.P = np.where(delivered, P_post, P)
             self.x = x + dx
             self.set_factored_gain(gain)
+            # The posterior's square root: P^+ = A A^T + C_2 C_2^T (`information_update`), so
+            # W = [A, C_2] with C_2 = [0; C_22]. A row with nothing delivered has G = 0, M = I and
+            # A = C_1: W is its prior's factor C, as its kept P^- asks.
+            self._p_root = (gain.a, chol_p[..., n_lead:, n_lead:])
+            self._p_root_of, self._p_root_rows[:] = self.P, True
         else:
             self.x, self.P, self.K = self._standard_update(x, chol_p, P, H, y, r)
+            self._p_root_rows[:] = False
         self.H, self.y = H, y
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
 

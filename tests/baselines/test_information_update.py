@@ -178,3 +178,30 @@ def test_unknown_update_is_rejected(cls):
     model, _, _ = env_episode(EPISODE_IDS[0], EPISODE_SEED, 2)
     with pytest.raises(EstimatorError, match="update must be one of"):
         cls(model, update="sequential")
+
+
+#: The EKF's time update from the posterior's square root vs F P F^T + Q, relative to P^-'s largest entry.
+ROOT_PREDICT_RTOL = 1e-12
+
+
+@pytest.mark.parametrize("jacobian", ["exact", "averaged"])
+def test_the_ekfs_time_update_from_the_posterior_root_is_f_p_ft_plus_q(jacobian):
+    # After an information-form update the EKF predicts from P^+ = W W^T: the prior must be
+    # F P^+ F^T + Q (to round-off), exactly symmetric, also for a row that received nothing
+    # (its root is P^-'s Cholesky factor) and after P is replaced from outside (then P is used).
+    model, observations, _ = env_episode(EPISODE_IDS[0], EPISODE_SEED, 40, num_envs=EPISODE_BATCH)
+    est = EKF(model, update="information", jacobian=jacobian)
+    run_estimator(est, observations[:20])
+    mask = np.array(observations[20]["mask"], copy=True)
+    mask[1] = 0
+    reports = [dict(observations[20], mask=mask), observations[21], observations[22]]
+    for k, report in enumerate(reports):
+        if k == 2:  # a P set from outside: the root no longer holds
+            est.P = est.P + 1e-6 * np.eye(model.n_states)
+        p_post = est.P.copy()
+        est.estimate(report)
+        F = est.F
+        expected = F @ p_post @ mT(F) + est.Q
+        scale = np.abs(expected).max(axis=(-2, -1), keepdims=True)
+        np.testing.assert_allclose(est.P_prior / scale, expected / scale, rtol=0, atol=ROOT_PREDICT_RTOL)
+        np.testing.assert_array_equal(est.P_prior, mT(est.P_prior))
