@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from psdse_gym.cases import Case, load_case
+from psdse_gym.cases import Case, load_case, scale_loading
 from psdse_gym.dynamics import (
     DEFAULT_DT_S,
     BusFault,
@@ -25,12 +25,20 @@ from psdse_gym.dynamics import (
     prepare_scenario,
     simulate,
     simulate_system,
+    stack_systems,
 )
-from psdse_gym.errors import SimulationError
+from psdse_gym.envs.config import EnvConfig
+from psdse_gym.errors import ScenarioError, SimulationError
 from psdse_gym.grid import solve_power_flow
 
 #: RK4 at the default step vs the tight solve_ivp reference (far below PMU noise of 1e-2): rad and rad/s.
 RK4_VS_REFERENCE_ATOL = 1e-6
+#: The envs' truth step must integrate the scored dynamics to within this (rad and rad/s) of a
+#: tight reference: 1e-4 of the PMU noise (1e-2) and below a thousandth of the best filters' errors.
+TRUTH_STEP_TARGET = 1e-6
+#: Random draws of the envs' own sampler per case for that check (faults, trips, loadings).
+TRUTH_STEP_DRAWS = 8
+TRUTH_STEP_SEED = 5
 #: The reference itself.
 REFERENCE_METHOD = "DOP853"
 REFERENCE_TOL = 1e-11
@@ -94,6 +102,36 @@ def test_rk4_at_default_step_matches_solve_ivp_on_paper_scenarios(paper_runs, na
     np.testing.assert_array_equal(rk4.stage, ref.stage)
     # The fault really disturbs the system: the check above is not trivially met.
     assert np.abs(rk4.omega_rad_s).max() > NONTRIVIAL_FACTOR * RK4_VS_REFERENCE_ATOL
+
+
+@pytest.mark.parametrize("name", ["wscc9", "ieee39"])
+def test_the_envs_truth_step_meets_its_accuracy_target_and_is_not_wasted(name):
+    # The envs integrate their truth with EnvConfig's sub-steps per 60 Hz report. Over draws of
+    # their own sampler (5 s, faults off the step grid included) RK4 at that step is within
+    # TRUTH_STEP_TARGET of DOP853 at 1e-12; at half as many sub-steps it is not (the 9-bus system's
+    # fast modes set the step), so the step is within a factor of two of the cheapest that meets it.
+    config = EnvConfig.build(case=name)
+    case, rng = load_case(name), np.random.default_rng(TRUTH_STEP_SEED)
+    systems = []
+    while len(systems) < TRUTH_STEP_DRAWS:
+        scenario, load_scale = config.sampler.sample(rng, case, config.pmu.report_interval_s)
+        loaded = scale_loading(case, load_scale)
+        try:
+            systems.append(prepare_scenario(loaded, scenario, solve_power_flow(loaded))[0])
+        except ScenarioError:  # a draw the env would redraw
+            continue
+    system = stack_systems(systems)
+    per_report = config.substeps_per_report
+
+    def run(substeps, **options):
+        return simulate_system(system, 5.0, config.pmu.report_interval_s / substeps, record_every=substeps, **options)
+
+    reference = run(per_report, method=REFERENCE_METHOD, rtol=1e-12, atol=1e-12)
+    errors = {k: max(_max_error(run(k), reference)) for k in (per_report, per_report // 2)}
+    assert errors[per_report] <= TRUTH_STEP_TARGET
+    if name == "wscc9":
+        assert errors[per_report // 2] > TRUTH_STEP_TARGET
+    assert not reference.lost_synchronism.any()
 
 
 @pytest.mark.parametrize("name", sorted(PAPER))
