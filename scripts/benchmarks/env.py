@@ -32,6 +32,15 @@ _ENV_ID = "psdse_gym/NewEngland39-v1"
 _ENV_SEED = 1000
 _ENV_TARGET_VS_SYNC = 30.0
 _ENV_TARGET_OVERHEAD = 0.30
+#: Episode draws timed alone (the per-episode work no batching removes).
+_ENV_DRAWS_TIMED = 16
+
+
+def _timed(func) -> float:
+    """Seconds of one call of ``func()``."""
+    start = time.perf_counter()
+    func()
+    return time.perf_counter() - start
 
 
 def _time_episode(env, seed, actions, n_steps) -> tuple[float, float]:
@@ -95,6 +104,13 @@ def bench_env(args: BenchArgs) -> Table:
     v_steps_s = statistics.median(s for _, s in vector)
     v_step_rate = n * n_steps / v_steps_s
     v_full_rate = n * n_steps / (v_reset_s + v_steps_s)
+    # What every episode costs on its own before any batching: the engine's draw (sampler, power
+    # flow, Kron reduction of each stage, measurement matrices), paid alike by a scalar env.
+    v_engine = venv.unwrapped.engine
+    draw_rng = np.random.default_rng(_ENV_SEED)
+    draw_s = statistics.median(
+        _timed(lambda: v_engine._draw_one(draw_rng, None, None)) for _ in range(_ENV_DRAWS_TIMED)
+    )
     venv.close()
 
     # SyncVectorEnv over scalar envs: time a subset; a Python loop over sub-envs scales linearly.
@@ -106,6 +122,8 @@ def bench_env(args: BenchArgs) -> Table:
     s_step_rate = n * n_steps / (s_steps_s * scale)
     s_full_rate = n * n_steps / ((s_reset_s + s_steps_s) * scale)
 
+    # Whole episodes per second of the SyncVectorEnv against that of draws alone.
+    draw_floor_ratio = (s_reset_s + s_steps_s) * scale / (n * draw_s)
     table = Table(
         title=f"env: {_ENV_ID}, {n_steps} reports per episode ({engine.config.substeps_per_report} RK4 sub-steps each)",
         columns=["quantity", "value", "target", "met"],
@@ -133,6 +151,11 @@ def bench_env(args: BenchArgs) -> Table:
             f">= {_ENV_TARGET_VS_SYNC:g}x",
             "yes" if v_full_rate / s_full_rate >= _ENV_TARGET_VS_SYNC else "NO",
         ],
+        [
+            "floor: one episode's draw (sampler, power flow, reductions)",
+            f"{1e3 * draw_s:.1f} ms (median of {_ENV_DRAWS_TIMED}); incl. reset at most "
+            f"{draw_floor_ratio:.1f}x if the batched simulation and the steps were free",
+        ],
         ["raw RK4Integrator, one episode's sub-steps", f"{1e3 * raw_s:.1f} ms"],
         ["scalar episode (reset + steps)", f"{1e3 * episode_s:.1f} ms"],
         [
@@ -152,7 +175,9 @@ def bench_env(args: BenchArgs) -> Table:
         table.notes.append(
             f"incl. reset misses {_ENV_TARGET_VS_SYNC:g}x: the reset simulates the whole episode "
             f"({v_reset_s:.2f} s of {v_reset_s + v_steps_s:.2f} s for {n} episodes), batched RK4 whose per-scenario "
-            "cost is the simulator's (see the sim section); the scalar envs pay that RK4 work at batch 1 plus overhead"
+            "cost is the simulator's (see the sim section); the scalar envs pay that RK4 work at batch 1 plus "
+            f"overhead. Each episode's own draw ({1e3 * draw_s:.1f} ms: a power flow and sparse Kron reductions per "
+            f"stage, done alike in both) caps the ratio at {draw_floor_ratio:.1f}x"
         )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")

@@ -156,6 +156,7 @@ def bench_filters(args: BenchArgs) -> Table:
             # The model's transition alone, natively (one batched call) and as the reference calls it.
             stage = stage_b[:batch]
             transition_s, ref_transition_s, what = _transition_times(name, native, model, full_model, stage, repeats)
+            bound = batch * ref_step_s / transition_s  # the ratio if the native filter's own algebra were free
             rows += [
                 [
                     f"native {name}, {batch} batched",
@@ -166,6 +167,7 @@ def bench_filters(args: BenchArgs) -> Table:
                     f"native / filterpy {name}, batch {batch}", f"{ratio:.1f}x",
                     "" if target is None else f">= {target:g}x", "" if target is None else yes(ratio >= target),
                 ],
+                [f"floor: the model's {what} alone, batch {batch}", f"native / filterpy at most {bound:.1f}x"],
             ]
             if target is not None and ratio < target:
                 # Both filters spend their transition in the same SystemModel code: the native
@@ -178,7 +180,7 @@ def bench_filters(args: BenchArgs) -> Table:
                     f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy calls it (the same numpy code); "
                     f"filter algebra {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per episode in "
                     f"filterpy; with free native algebra the ratio would be at most "
-                    f"{batch * ref_step_s / transition_s:.1f}x ("
+                    f"{bound:.1f}x ("
                     + ("sequential RK4 sub-steps: Python and small-array call overhead" if batch == 1
                        else "f's element cost: cos/sin and small BLAS calls per episode and evaluation") + ")"
                 )

@@ -55,10 +55,11 @@ _SCALING_ESTIMATORS = {
 _SCALING_SCALABLE_EKF = "EKF (averaged F, information)"
 #: Target for the scalable EKF's report on the ~2000-bus system in dense 2n x 2n matmul
 #: equivalents (its time over one such product's, same run): the algorithm's own flop count
-#: is `_SCALING_ALGORITHM_MATMULS` of them (the block expm, F P F^T, the Cholesky factors and the update).
+#: is `_SCALING_ALGORITHM_MATMULS` of them (the block expm, the time update, the Cholesky factors and the update).
 _SCALING_TARGET_MATMULS = 6.0
-#: The algorithm's own count of those matmul-equivalents (the floor the target leaves room above).
-_SCALING_ALGORITHM_MATMULS = 5.2
+#: The algorithm's own count of those matmul-equivalents (the floor the target leaves room above): the
+#: time update from the posterior's square root, ``(F W)(F W)^T``, is 1.25 of them (``F P F^T`` was 2).
+_SCALING_ALGORITHM_MATMULS = 4.45
 
 
 def _time_and_peak(func: Callable[[], object], budget_s: float, repeats: int) -> tuple[float, float, int]:
@@ -121,27 +122,29 @@ def _growth_exponent(n: list[int], values: list[float]) -> float:
 
 
 def _profile_scalable_ekf(est, obs, repeats: int, budget_s: float) -> str:
-    """Where the scalable EKF's step goes: the model's f + F, F P F^T + Q, h + H, the update."""
+    """Where the scalable EKF's step goes: the model's f + F, P's time update, h + H, the update."""
     import numpy as np
 
-    from baselines.linalg import cholesky_pd, information_update, mT, symmetrize
+    from baselines.linalg import cholesky_pd, information_update
 
     model = est.model
     stage = np.asarray(obs["stage"]).reshape(-1)
-    x, P = est.x.copy(), est.P.copy()
-    _, F = model.f_jacobian_averaged(x, stage)
+    x = est.x.copy()
     H = model.h_jacobian(x, stage)
     n = model.n_machines
     chol = np.linalg.cholesky(est.P_prior)
     y = np.zeros((1, model.n_channels))
+    no_restart = np.zeros(model.batch_size, dtype=bool)
     parts = {
         "f and F (block expm)": lambda: model.f_jacobian_averaged(x, stage),
-        "F P F^T + Q": lambda: symmetrize(F @ P @ mT(F) + est.Q),
+        "time update": lambda: est._predict(stage, no_restart),  # f and F again, then P^-
         "h and H": lambda: (model.h(x, stage), model.h_jacobian(x, stage)),
         "Cholesky of P^-": lambda: cholesky_pd(est.P_prior),
         "information update": lambda: information_update(chol, H[..., :n], y, est.r_var),
     }
     times = {name: _time_and_peak(func, budget_s, repeats)[0] for name, func in parts.items()}
+    # The EKF's own time update less its f and F: what P^- = (F W)(F W)^T + Q costs.
+    times["P^- = (F W)(F W)^T + Q"] = max(times.pop("time update") - times["f and F (block expm)"], 0.0)
     total = sum(times.values())
     return ", ".join(f"{name} {1e3 * s:.1f} ms ({100 * s / total:.0f} %)" for name, s in times.items())
 

@@ -1,12 +1,12 @@
 """Bench section ``sim``: the batched RK4 simulator against a per-scenario `solve_ivp` loop and an
-unbatched RK4 loop at matched accuracy."""
+unbatched RK4 loop at matched accuracy, at the step the envs integrate their truth with."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
 
-from benchmarks.common import BenchArgs, Table, yes
+from benchmarks.common import BenchArgs, Table, median_time_s, yes
 
 
 @dataclass(frozen=True)
@@ -22,8 +22,6 @@ class _SimSizes:
 
 _SIM_FULL = _SimSizes(n_scenarios=1024, t_end_s=5.0, n_calibrate=4, n_solve_ivp=32, n_unbatched=16)
 _SIM_QUICK = _SimSizes(n_scenarios=64, t_end_s=2.0, n_calibrate=2, n_solve_ivp=4, n_unbatched=2)
-#: Outputs every 32 steps (60 per second at the default step) keep the recorded states small.
-_SIM_RECORD_EVERY = 32
 #: DOP853 tolerances tried (loosest first) to match the RK4 error, and the tight reference's.
 _SIM_IVP_TOLS = (1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12)
 _SIM_REFERENCE_TOL = 1e-13
@@ -32,12 +30,17 @@ _SIM_FAULT_WINDOW_S = (0.5, 1.5)
 _SIM_CLEAR_CYCLES = (3.0, 6.0)
 _SIM_TARGET_VS_SOLVE_IVP = 20.0
 _SIM_TARGET_VS_UNBATCHED = 20.0
+#: ANDES's TDS of one scenario at our step over our batched cost per scenario (setup included).
+_SIM_TARGET_VS_ANDES = 2000.0
+#: ANDES's fault reactance for the bolted faults of the sim section (its own default), pu.
+_ANDES_FAULT_X_PU = 1e-4
 
 
 def _random_ieee39_fault_systems(case, power_flow, n, rng):
     """``n`` one-scenario `SwingSystem`s: a bolted fault at a random load bus at a random time,
     cleared 3-6 cycles later by tripping a random adjacent line; draws whose trip would island
-    part of the network are skipped. Returns the systems and the number skipped."""
+    part of the network are skipped. Returns the systems, the number skipped and each system's
+    fault and trip (``bus``, ``line``, ``circuit``, ``t_fault``, ``t_clear``: what ANDES is given)."""
     import numpy as np
 
     from psdse_gym.cases import PQ
@@ -46,21 +49,72 @@ def _random_ieee39_fault_systems(case, power_flow, n, rng):
 
     buses, br = case.buses, case.branches
     load_bus = buses.bus_id[(buses.bus_type == PQ) & ((buses.pd_mw != 0) | (buses.qd_mvar != 0))]
-    systems, skipped = [], 0
+    systems, trips, skipped = [], [], 0
     while len(systems) < n:
         bus = int(rng.choice(load_bus))
         rows = np.flatnonzero(((br.from_bus == bus) | (br.to_bus == bus)) & br.in_service)
         row = int(rng.choice(rows))
         other = int(br.to_bus[row] if br.from_bus[row] == bus else br.from_bus[row])
-        scenario = Scenario.fault_and_trip(
-            bus, (bus, other), t_fault_s=float(rng.uniform(*_SIM_FAULT_WINDOW_S)),
-            clear_after_s=float(rng.uniform(*_SIM_CLEAR_CYCLES)) / 60.0,
-        )
+        t_fault_s = float(rng.uniform(*_SIM_FAULT_WINDOW_S))
+        clear_after_s = float(rng.uniform(*_SIM_CLEAR_CYCLES)) / 60.0
+        scenario = Scenario.fault_and_trip(bus, (bus, other), t_fault_s=t_fault_s, clear_after_s=clear_after_s)
         try:
             systems.append(prepare_scenario(case, scenario, power_flow)[0])
         except ScenarioError:
             skipped += 1
-    return systems, skipped
+            continue
+        trips.append(
+            {"bus": bus, "line": [bus, other], "circuit": 0, "t_fault": t_fault_s, "t_clear": t_fault_s + clear_after_s}
+        )
+    return systems, skipped, trips
+
+
+def _andes_rows(trip: dict, t_end_s: float, dt_s: float, ours_each_s: float, notes: list[str]) -> list[list[str]]:
+    """ANDES's time-domain simulation of the first scenario against ours per scenario (setup included).
+
+    ANDES runs in a subprocess (it is GPL: never imported here) on the 39-bus system's PSS/E data
+    (``ieee39_detailed``: round-rotor machines, exciters, governors; our rows integrate the classical
+    model), at its default step and at ours; the fault is ANDES's default near-bolted 1e-4 pu.
+    """
+    import json
+    import subprocess
+    import sys
+
+    from benchmarks.detailed import _ANDES_RUNNER, _andes_cases_dir
+
+    from psdse_gym.cases.library import DATA_DIR
+
+    if _andes_cases_dir() is None:
+        notes.append("ANDES is not installed: no ANDES rows")
+        return []
+    rows = []
+    for h in (None, dt_s):
+        spec = {
+            "raw": str(DATA_DIR / "ieee39_detailed.raw"), "dyr": str(DATA_DIR / "ieee39_detailed.dyr"),
+            "xf": _ANDES_FAULT_X_PU, "t_end": t_end_s, "h": h, **trip,
+        }
+        done = subprocess.run(
+            [sys.executable, "-c", _ANDES_RUNNER, json.dumps(spec)], capture_output=True, text=True, check=False
+        )
+        if done.returncode:
+            notes.append(f"ANDES run failed: {done.stderr.strip().splitlines()[-1:]}")
+            continue
+        andes = json.loads(done.stdout.strip().splitlines()[-1])
+        label = "its default step" if h is None else f"our step 1/{round(1 / h)} s"
+        if abs(andes["t_final"] - t_end_s) > 1e-6:
+            notes.append(f"ANDES ({label}) stopped at t = {andes['t_final']:.4g} s of {t_end_s:g} s: no row")
+            continue
+        ratio = andes["tds_s"] / ours_each_s
+        rows.append([
+            f"ANDES TDS, 39-bus PSS/E data, one {t_end_s:g}-s scenario, {label}",
+            f"{andes['tds_s']:.2f} s (h = {andes['h']:.4g} s; +{andes['setup_s']:.1f} s load, setup, power flow)",
+        ])
+        target = _SIM_TARGET_VS_ANDES if h is not None else None
+        rows.append([
+            f"ANDES TDS / ours per scenario ({label})", f"{ratio:.0f}x",
+            "" if target is None else f">= {target:g}x", "" if target is None else yes(ratio >= target),
+        ])
+    return rows
 
 
 def bench_simulator(args: BenchArgs) -> Table:
@@ -71,20 +125,24 @@ def bench_simulator(args: BenchArgs) -> Table:
     import numpy as np
 
     from psdse_gym.cases import load_case
-    from psdse_gym.dynamics import DEFAULT_DT_S, simulate_system, stack_systems
+    from psdse_gym.dynamics import simulate_system, stack_systems
+    from psdse_gym.envs.config import EnvConfig
     from psdse_gym.grid import solve_power_flow
 
     sizes = _SIM_QUICK if args.quick else _SIM_FULL
     rng = np.random.default_rng(_SIM_SEED)
     case = load_case("ieee39")
+    # The envs' truth step (their default sub-steps per 60 Hz report), recorded once a report.
+    env_config = EnvConfig.build(case=case)
+    dt_s, record_every = env_config.dt_s, env_config.substeps_per_report
     power_flow = solve_power_flow(case)
     start = time.perf_counter()
-    systems, skipped = _random_ieee39_fault_systems(case, power_flow, sizes.n_scenarios, rng)
+    systems, skipped, trips = _random_ieee39_fault_systems(case, power_flow, sizes.n_scenarios, rng)
     system = stack_systems(systems)
     setup_s = time.perf_counter() - start
 
     def run(sub, **options):
-        return simulate_system(sub, sizes.t_end_s, DEFAULT_DT_S, record_every=_SIM_RECORD_EVERY, **options)
+        return simulate_system(sub, sizes.t_end_s, dt_s, record_every=record_every, **options)
 
     def first(k):
         return system.take(np.arange(k))
@@ -126,10 +184,19 @@ def bench_simulator(args: BenchArgs) -> Table:
     n = sizes.n_scenarios
     vs_ivp = ivp_each_s * n / batched_s
     vs_unbatched = unbatched_each_s * n / batched_s
-    steps = int(round(sizes.t_end_s / DEFAULT_DT_S))
+    steps = int(round(sizes.t_end_s / dt_s))
+    # The floor of a batched RK4 step in numpy: the cos and sin of every angle at each of its four
+    # derivative evaluations (libm, element by element), with everything else free.
+    angles = system.x0[:, : system.n_machines].copy()
+    trig_s = median_time_s(lambda: (np.cos(angles), np.sin(angles)), max(args.repeats, 20))
+    floor_s = 4 * steps * trig_s
+    vs_ivp_floor = ivp_each_s * n / floor_s
     system_mib = sum(getattr(system, f).nbytes for f in system.__dataclass_fields__) / 2**20
     table = Table(
-        title=f"swing simulator: batched RK4, {n} random ieee39 faults, {sizes.t_end_s:g} s at dt = 1/1920 s",
+        title=(
+            f"swing simulator: batched RK4, {n} random ieee39 faults, {sizes.t_end_s:g} s at the envs' step "
+            f"dt = 1/{round(1 / dt_s)} s"
+        ),
         columns=["quantity", "value", "target", "met"],
     )
     n_lost = int(batched.lost_synchronism.sum())
@@ -139,7 +206,7 @@ def bench_simulator(args: BenchArgs) -> Table:
     )
     rows = [
         ["scenarios", f"{n} (+{skipped} islanding draws skipped), {n_lost} lose sync"],
-        ["steps per scenario", f"{steps} (outputs every {_SIM_RECORD_EVERY})"],
+        ["steps per scenario", f"{steps} (outputs every {record_every}: one per PMU report)"],
         ["setup: schedules + Kron reductions", f"{setup_s:.2f} s"],
         ["batched RK4 wall time", f"{batched_s:.2f} s ({1e3 * batched_s / steps:.3f} ms/step)"],
         ["batched RK4 throughput", f"{throughput:.0f} scenario-s per s"],
@@ -150,6 +217,11 @@ def bench_simulator(args: BenchArgs) -> Table:
             "batched RK4 / solve_ivp loop", f"{vs_ivp:.1f}x",
             f">= {_SIM_TARGET_VS_SOLVE_IVP:g}x", yes(vs_ivp >= _SIM_TARGET_VS_SOLVE_IVP),
         ],
+        [
+            "floor: the RK4's cos and sin alone",
+            f"{floor_s:.2f} s ({1e6 * trig_s:.0f} us per evaluation of {angles.size} angles); "
+            f"batched RK4 / solve_ivp at most {vs_ivp_floor:.1f}x",
+        ],
         ["unbatched RK4 loop", unbatched_loop],
         [
             "batched RK4 / unbatched RK4", f"{vs_unbatched:.1f}x",
@@ -158,6 +230,7 @@ def bench_simulator(args: BenchArgs) -> Table:
         ["peak traced memory, batched run", f"{traced_peak / 2**20:.1f} MiB (system arrays {system_mib:.1f} MiB)"],
         ["process max RSS", f"{max_rss_mib:.0f} MiB"],
     ]
+    rows += _andes_rows(trips[0], sizes.t_end_s, dt_s, (setup_s + batched_s) / n, table.notes)
     table.rows.extend(row + [""] * (4 - len(row)) for row in rows)
     table.notes.append("ratios scale the per-scenario times of the subsets to the whole batch; all timed in this run")
     if not matched:
@@ -166,11 +239,16 @@ def bench_simulator(args: BenchArgs) -> Table:
             "the solve_ivp ratio is in its favour"
         )
     if vs_ivp < _SIM_TARGET_VS_SOLVE_IVP:
+        reach = (
+            "below the target even so: no numpy formulation of fixed RK4 steps at this accuracy reaches it"
+            if vs_ivp_floor < _SIM_TARGET_VS_SOLVE_IVP else "above the target: the rest of the step is what misses it"
+        )
         table.notes.append(
             f"batched RK4 / solve_ivp misses {_SIM_TARGET_VS_SOLVE_IVP:g}x: {steps} fixed steps of "
-            f"{1e6 * batched_s / steps / n:.2f} us per scenario (4 derivative evaluations, each one cos/sin "
-            "(libm, no SIMD float64 trig below AVX-512) and one small BLAS call per scenario) against DOP853's "
-            "adaptive steps at the matched tolerance; the step is what the published truths are integrated with"
+            f"{1e6 * batched_s / steps / n:.2f} us per scenario against DOP853's adaptive steps at the matched "
+            f"tolerance. The cos and sin of the angles alone (libm element by element: numpy has no SIMD float64 "
+            f"trigonometry below AVX-512) would allow {vs_ivp_floor:.1f}x with the rest of the step free, {reach}; "
+            "a larger step misses the truth's accuracy target (tests/dynamics/test_simulate.py)"
         )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")
