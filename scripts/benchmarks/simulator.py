@@ -69,8 +69,11 @@ def _random_ieee39_fault_systems(case, power_flow, n, rng):
     return systems, skipped, trips
 
 
-def _andes_rows(trip: dict, t_end_s: float, dt_s: float, ours_each_s: float, notes: list[str]) -> list[list[str]]:
-    """ANDES's time-domain simulation of the first scenario against ours per scenario (setup included).
+def _andes_rows(
+    trip: dict, t_end_s: float, dt_s: float, ours_each_s: float, floor_each_s: float, notes: list[str]
+) -> list[list[str]]:
+    """ANDES's time-domain simulation of the first scenario against ours per scenario (setup included),
+    and against our floor per scenario (the setup and the RK4's cos and sin alone).
 
     ANDES runs in a subprocess (it is GPL: never imported here) on the 39-bus system's PSS/E data
     (``ieee39_detailed``: round-rotor machines, exciters, governors; our rows integrate the classical
@@ -114,6 +117,12 @@ def _andes_rows(trip: dict, t_end_s: float, dt_s: float, ours_each_s: float, not
             f"ANDES TDS / ours per scenario ({label})", f"{ratio:.0f}x",
             "" if target is None else f">= {target:g}x", "" if target is None else yes(ratio >= target),
         ])
+        if target is not None:
+            rows.append([
+                "floor: our setup (Kron reductions) and the RK4's cos and sin alone",
+                f"{1e3 * floor_each_s:.2f} ms per scenario; ANDES TDS / ours at most "
+                f"{andes['tds_s'] / floor_each_s:.0f}x",
+            ])
     return rows
 
 
@@ -230,7 +239,7 @@ def bench_simulator(args: BenchArgs) -> Table:
         ["peak traced memory, batched run", f"{traced_peak / 2**20:.1f} MiB (system arrays {system_mib:.1f} MiB)"],
         ["process max RSS", f"{max_rss_mib:.0f} MiB"],
     ]
-    rows += _andes_rows(trips[0], sizes.t_end_s, dt_s, (setup_s + batched_s) / n, table.notes)
+    rows += _andes_rows(trips[0], sizes.t_end_s, dt_s, (setup_s + batched_s) / n, (setup_s + floor_s) / n, table.notes)
     table.rows.extend(row + [""] * (4 - len(row)) for row in rows)
     table.notes.append("ratios scale the per-scenario times of the subsets to the whole batch; all timed in this run")
     if not matched:
