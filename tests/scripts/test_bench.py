@@ -69,3 +69,28 @@ def test_json_output_is_written_atomically(bench, tmp_path, monkeypatch, capsys)
         bench.main(["--json", str(path)])
     assert path.read_text(encoding="utf-8") == "old"  # the old file is whole, no half-written one
     assert [p.name for p in tmp_path.iterdir()] == ["bench.json"]
+
+
+
+#: The ratio rows of the hot-path sections that a floor row must follow (label prefixes).
+FLOORED_ROWS = {
+    "sim": ("batched RK4 / solve_ivp loop", "ANDES TDS / ours per scenario (our step"),
+    "env": ("DSEVectorEnv / SyncVectorEnv, incl. reset",),
+    "filters": ("native / filterpy",),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("section", sorted(FLOORED_ROWS))
+def test_the_hot_path_ratios_come_with_their_measured_floors(bench, section):
+    # Each of these ratios has a target and, on the next row, the floor that bounds it: the time of
+    # what no numpy reformulation removes, timed in the same run, and the ratio it would allow.
+    bench, _ = bench
+    table = bench.SECTIONS[section](bench.parse_args(["--only", section, "--quick", "--repeats", "1"]))
+    labels = [str(row[0]) for row in table.rows]
+    floored = [k for k, label in enumerate(labels) if label.startswith(FLOORED_ROWS[section])]
+    assert floored
+    for k in floored:
+        assert str(table.rows[k][2]).startswith(">=") and table.rows[k][3] in ("yes", "NO")
+        floor = table.rows[k + 1]
+        assert str(floor[0]).startswith("floor:") and "at most" in floor[1], f"{labels[k]} has no floor after it"
