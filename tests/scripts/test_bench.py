@@ -89,8 +89,8 @@ def test_the_hot_path_ratios_come_with_their_measured_floors(bench, section):
     table = bench.SECTIONS[section](bench.parse_args(["--only", section, "--quick", "--repeats", "1"]))
     labels = [str(row[0]) for row in table.rows]
     floored = [k for k, label in enumerate(labels) if label.startswith(FLOORED_ROWS[section])]
-    assert floored
+    assert any(str(table.rows[k][2]).startswith(">=") for k in floored)  # --quick's batch 8 has no target
     for k in floored:
-        assert str(table.rows[k][2]).startswith(">=") and table.rows[k][3] in ("yes", "NO")
+        assert table.rows[k][2] == "" or table.rows[k][3] in ("yes", "NO")
         floor = table.rows[k + 1]
         assert str(floor[0]).startswith("floor:") and "at most" in floor[1], f"{labels[k]} has no floor after it"
