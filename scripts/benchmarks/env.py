@@ -7,7 +7,7 @@ import statistics
 import time
 from dataclasses import dataclass
 
-from benchmarks.common import BenchArgs, Table
+from benchmarks.common import BenchArgs, Table, median_time_s
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,11 @@ def bench_env(args: BenchArgs) -> Table:
     draw_s = statistics.median(
         _timed(lambda: v_engine._draw_one(draw_rng, None, None)) for _ in range(_ENV_DRAWS_TIMED)
     )
+    # And what the batched truth simulation cannot shed: the cos and sin of every angle at each of
+    # RK4's four evaluations per sub-step (libm, element by element), per episode.
+    angles = v_engine.x_true[:, 0, : engine.n_machines].copy()
+    trig_s = median_time_s(lambda: (np.cos(angles), np.sin(angles)), max(args.repeats, 20))
+    truth_trig_s = 4 * n_steps * engine.config.substeps_per_report * trig_s / n
     venv.close()
 
     # SyncVectorEnv over scalar envs: time a subset; a Python loop over sub-envs scales linearly.
@@ -122,8 +127,8 @@ def bench_env(args: BenchArgs) -> Table:
     s_step_rate = n * n_steps / (s_steps_s * scale)
     s_full_rate = n * n_steps / ((s_reset_s + s_steps_s) * scale)
 
-    # Whole episodes per second of the SyncVectorEnv against that of draws alone.
-    draw_floor_ratio = (s_reset_s + s_steps_s) * scale / (n * draw_s)
+    # Whole episodes of the SyncVectorEnv against the draw and the truth's trigonometry alone.
+    draw_floor_ratio = (s_reset_s + s_steps_s) * scale / (n * (draw_s + truth_trig_s))
     table = Table(
         title=f"env: {_ENV_ID}, {n_steps} reports per episode ({engine.config.substeps_per_report} RK4 sub-steps each)",
         columns=["quantity", "value", "target", "met"],
@@ -152,9 +157,9 @@ def bench_env(args: BenchArgs) -> Table:
             "yes" if v_full_rate / s_full_rate >= _ENV_TARGET_VS_SYNC else "NO",
         ],
         [
-            "floor: one episode's draw (sampler, power flow, reductions)",
-            f"{1e3 * draw_s:.1f} ms (median of {_ENV_DRAWS_TIMED}); incl. reset at most "
-            f"{draw_floor_ratio:.1f}x if the batched simulation and the steps were free",
+            "floor: one episode's draw and its truth's cos and sin",
+            f"{1e3 * draw_s:.1f} ms (sampler, power flow, reductions; median of {_ENV_DRAWS_TIMED}) + "
+            f"{1e3 * truth_trig_s:.1f} ms; incl. reset at most {draw_floor_ratio:.1f}x",
         ],
         ["raw RK4Integrator, one episode's sub-steps", f"{1e3 * raw_s:.1f} ms"],
         ["scalar episode (reset + steps)", f"{1e3 * episode_s:.1f} ms"],
@@ -177,7 +182,8 @@ def bench_env(args: BenchArgs) -> Table:
             f"({v_reset_s:.2f} s of {v_reset_s + v_steps_s:.2f} s for {n} episodes), batched RK4 whose per-scenario "
             "cost is the simulator's (see the sim section); the scalar envs pay that RK4 work at batch 1 plus "
             f"overhead. Each episode's own draw ({1e3 * draw_s:.1f} ms: a power flow and sparse Kron reductions per "
-            f"stage, done alike in both) caps the ratio at {draw_floor_ratio:.1f}x"
+            f"stage, done alike in both) and its truth's cos and sin ({1e3 * truth_trig_s:.1f} ms) cap the ratio at "
+            f"{draw_floor_ratio:.1f}x"
         )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")
