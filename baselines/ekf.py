@@ -69,7 +69,9 @@ class EKF(KalmanEstimator):
     Time update: ``x^- = f(x^+)``, ``P^- = F P^+ F^T + Q`` (symmetrized). After an
     information-form update the posterior is held as ``P^+ = W W^T`` too, and the time update
     is ``(F W)(F W)^T + Q``: one product with F (W has a zero block) and a symmetric rank
-    update, about 1.25 dense ``N x N`` products where ``F P F^T`` takes 2.
+    update, about 1.25 dense ``N x N`` products where ``F P F^T`` takes 2. ``P`` is then
+    read-only, so that it cannot drift from its root: to change it, assign a new array
+    (``ekf.P = ekf.P * 2``, which the next time update uses as it is).
 
     Measurement update, textbook form (Simon 2006, eq. 13.48)::
 
@@ -163,6 +165,8 @@ class EKF(KalmanEstimator):
         self._keep_restarted(restart)
 
     def _initialize(self, rows: NDArray[np.bool_]) -> None:
+        if not self.P.flags.writeable:  # held with its root after an information-form update
+            self.P = self.P.copy()
         super()._initialize(rows)
         self._p_root_rows[rows] = False
 
@@ -190,6 +194,7 @@ class EKF(KalmanEstimator):
             # A = C_1: W is its prior's factor C, as its kept P^- asks.
             self._p_root = (gain.a, chol_p[..., n_lead:, n_lead:])
             self._p_root_of, self._p_root_rows[:] = self.P, True
+            self.P.flags.writeable = False
         else:
             self.x, self.P, self.K = self._standard_update(x, chol_p, P, H, y, r)
             self._p_root_rows[:] = False

@@ -141,6 +141,8 @@ class IMM(Estimator):
         index = np.flatnonzero(np.repeat(rows, self.n_modes))
         n = self.model.n_states
         self.bank.x[index] = mixed.reshape(-1, n)
+        if not self.bank.P.flags.writeable:  # a bank of information-form EKFs: P is replaced, not edited
+            self.bank.P = self.bank.P.copy()
         self.bank.P[index] = symmetrize(P_mixed).reshape(-1, n, n)
 
     def _weigh(self) -> None:

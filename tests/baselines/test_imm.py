@@ -43,6 +43,18 @@ def test_with_one_network_in_every_slot_it_is_the_ekf():
     np.testing.assert_allclose(imm_p, ekf_p, rtol=1e-8, atol=1e-14)
 
 
+def test_a_bank_of_information_form_ekfs_mixes_as_the_standard_one():
+    # The mixing writes into the bank's P, which an information-form EKF holds read-only beside its
+    # square root: the IMM replaces it, so both banks give the same filter (to round-off).
+    rng = np.random.default_rng(1)
+    model = with_candidates(LinearGaussianModel(rng, n_stages=2, batch_size=4))
+    hidden = untelemetered(linear_observations(model, rng, 30, drop_prob=0.1))
+    standard_x, standard_p = run_estimator(IMM(model), hidden)
+    information_x, information_p = run_estimator(IMM(model, update="information"), hidden)
+    np.testing.assert_allclose(information_x, standard_x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(information_p, standard_p, rtol=1e-8, atol=1e-14)
+
+
 def test_it_finds_the_network_a_switch_it_was_not_told_of_leads_to():
     """The truth switches to stage 1 at report 10; the reports say stage 0 throughout. The IMM ends
     sure of stage 1 and within 30 % of the Kalman filter that was told the switch; the EKF that

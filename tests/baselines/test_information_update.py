@@ -205,3 +205,18 @@ def test_the_ekfs_time_update_from_the_posterior_root_is_f_p_ft_plus_q(jacobian)
         scale = np.abs(expected).max(axis=(-2, -1), keepdims=True)
         np.testing.assert_allclose(est.P_prior / scale, expected / scale, rtol=0, atol=ROOT_PREDICT_RTOL)
         np.testing.assert_array_equal(est.P_prior, mT(est.P_prior))
+
+
+def test_the_information_form_ekfs_p_is_replaced_not_edited():
+    # Its P is read-only after an update (the next time update uses its square root), so an edit
+    # in place fails loudly instead of being ignored; a reset and a new array both work.
+    model, observations, _ = env_episode(EPISODE_IDS[0], EPISODE_SEED, 12, num_envs=EPISODE_BATCH)
+    est = EKF(model, update="information")
+    run_estimator(est, observations[:6])
+    with pytest.raises(ValueError, match="read-only"):
+        est.P *= 2.0
+    est.P = est.P * 2.0
+    est.estimate(observations[6])
+    est.reset(observations[0])  # re-initializes every row in place
+    run_estimator(est, observations[:3])
+    assert np.all(np.isfinite(est.P))
