@@ -107,7 +107,7 @@ def test_rk4_at_default_step_matches_solve_ivp_on_paper_scenarios(paper_runs, na
 @pytest.mark.parametrize("name", ["wscc9", "ieee39"])
 def test_the_envs_truth_step_meets_its_accuracy_target_and_is_not_wasted(name):
     # The envs integrate their truth with EnvConfig's sub-steps per 60 Hz report. Over draws of
-    # their own sampler (5 s, faults off the step grid included) RK4 at that step is within
+    # their own sampler (5 s: faults, clearings, trips, loadings) RK4 at that step is within
     # TRUTH_STEP_TARGET of DOP853 at 1e-12; at half as many sub-steps it is not (the 9-bus system's
     # fast modes set the step), so the step is within a factor of two of the cheapest that meets it.
     config = EnvConfig.build(case=name)
