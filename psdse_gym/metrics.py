@@ -185,11 +185,14 @@ def episode_rows(errors: NDArray, nees_values: NDArray, phases: NDArray[np.int64
     """One dict of scores per episode: RMSE overall and per phase, mean NEES and NLL, divergence.
 
     ``errors (E, T, 2n)``, ``nees_values (E, T)``, ``phases (E, T)``, ``nll_values (E, T)``
-    (NaN throughout when not given); episode j has seed ``first_seed + j``.
+    (NaN throughout when not given); episode j has seed ``first_seed + j``. Every row has the
+    same keys (a table's columns): the per-phase RMSE of each phase some episode reaches, NaN in
+    an episode that does not reach it (one whose fault falls after its end).
     """
     if nll_values is None:
         nll_values = np.full(nees_values.shape, np.nan)
     div = diverged(errors)
+    reached = [label for p, label in enumerate(PHASES) if np.any(phases == p)]
     rows = []
     for j in range(errors.shape[0]):
         delta, omega = angle_and_speed_rmse(errors[j])
@@ -198,7 +201,9 @@ def episode_rows(errors: NDArray, nees_values: NDArray, phases: NDArray[np.int64
             "rmse_delta_rad": delta, "rmse_delta_deg": float(np.rad2deg(delta)), "rmse_omega_rad_s": omega,
             "nees_mean": mean_nees(nees_values[j]), "nll_mean": mean_nll(nll_values[j]), "diverged": bool(div[j]),
         }
-        for label, scores in rmse_by_phase(errors[j], phases[j]).items():
+        own = rmse_by_phase(errors[j], phases[j])
+        for label in reached:
+            scores = own.get(label, {"delta_deg": float("nan"), "omega_rad_s": float("nan")})
             row[f"rmse_delta_deg_{label}"] = scores["delta_deg"]
             row[f"rmse_omega_rad_s_{label}"] = scores["omega_rad_s"]
         rows.append(row)

@@ -80,6 +80,19 @@ def test_episode_rows_carry_the_mean_nll():
     assert np.isnan(metrics.episode_rows(errors, nees, np.zeros((2, 3), dtype=int), 10)[0]["nll_mean"])
 
 
+def test_episode_rows_have_the_same_keys_when_an_episode_ends_before_its_fault():
+    # Episode 0 reaches the fault and after it, episode 1 ends before its fault: both rows have
+    # the columns of every phase reached (a CSV of them is rectangular), NaN where not reached.
+    errors = np.ones((2, 4, 2))
+    phases = np.array([[0, 1, 2, 2], [0, 0, 0, 0]])
+    rows = metrics.episode_rows(errors, np.ones((2, 4)), phases, 10)
+    assert list(rows[0]) == list(rows[1])
+    assert {"rmse_delta_deg_fault", "rmse_omega_rad_s_post-fault"} <= set(rows[1])
+    assert np.isnan(rows[1]["rmse_delta_deg_fault"]) and np.isnan(rows[1]["rmse_omega_rad_s_post-fault"])
+    np.testing.assert_allclose(rows[1]["rmse_omega_rad_s_pre-fault"], 1.0, rtol=TOL)
+    np.testing.assert_allclose(rows[0]["rmse_omega_rad_s_fault"], 1.0, rtol=TOL)
+
+
 def test_nees_band_is_the_scaled_chi_square_interval():
     lo, hi = metrics.nees_band(dof=6, n_episodes=20)
     np.testing.assert_allclose([lo, hi], [chi2.ppf(0.025, 120) / 20, chi2.ppf(0.975, 120) / 20], rtol=TOL)
