@@ -55,7 +55,13 @@ class MerweSigmaPoints:
     return an indefinite covariance on a strongly nonlinear step. The cost of the wide
     spread is that f and h are sampled ``sqrt(n)`` sigma out, which at the filter's small
     posterior covariances (10^-3 rad) is still in the locally smooth range of the swing
-    and phasor functions.
+    and phasor functions. No set of points with non-negative weights does better: weights
+    summing to one that give the covariance have, in whitened coordinates, ``sum_i w_i
+    |d_i|^2 = n`` (the trace), so some point lies at least ``sqrt(n)`` standard deviations
+    out. With hundreds of states and a wide prior that is far out: on NPCC's 382 states at the
+    detailed envs' default prior the first reports' points reach about 1 rad in the angles
+    and 0.2 pu in the other states, far from where the phasors and the controls are near
+    linear, and the filter leaves the NEES band there (``docs/detailed.md``).
     """
 
     n: int

@@ -1,7 +1,8 @@
 """The baselines on the detailed models, through the model interface unchanged.
 
 The sigma-point filters are consistent on the exact model's Clean task of Kundur and of the
-39-bus system (mean NEES near the state dimension); every filter runs on every estimator-model
+39-bus system (mean NEES near the state dimension), and the UKF on NPCC's with a prior narrow
+enough for its sigma points (not at the default prior); every filter runs on every estimator-model
 choice; the EKF's estimate is the UKF's equal while its covariance is not: before any fault, its
 variance of the fast flux combinations falls to Q's floor while their error does not (the last
 test).
@@ -13,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from psdse_gym.cases.library import andes_case_files
 from psdse_gym.detailed_model import DETAILED_PROCESS_NOISE_FLOOR, ESTIMATOR_MODELS
 from psdse_gym.envs.report_engine import action_error
 from psdse_gym.envs.view import EstimatorView
@@ -21,6 +23,7 @@ from psdse_harness.evaluate import evaluate
 
 KUNDUR = "psdse_gym/Kundur-Clean-v1"
 NEW_ENGLAND = "psdse_gym/NewEngland39Detailed-Clean-v1"
+NPCC = "psdse_gym/NPCC-Clean-v1"
 SEED = 10
 EPISODES = 8
 SHORT = {"episode_length_s": 2.0}
@@ -41,6 +44,31 @@ def test_sigma_point_filters_are_consistent_on_the_exact_model(env_id, estimator
     lo, hi = NEES_SHARE_BOUNDS
     assert r.nees_dof == n_states and lo * r.nees_dof <= r.nees_mean <= hi * r.nees_dof
     assert r.divergence_rate == 0.0 and r.rmse_delta_deg < 0.3
+
+
+#: A prior a tenth of the detailed envs' default in the angles and speeds and a fifth in the
+#: other states: NPCC's UKF sigma points then lie about as far out as Kundur's at the default.
+NPCC_NARROW_PRIOR = {"prior_std": (0.005, 0.005), "state_prior_std_pu": 0.002}
+#: NPCC's UKF at the default prior: mean NEES above this share of the dimension (it measures
+#: about 14 over these episodes; a consistent filter's is 1).
+NPCC_DEFAULT_PRIOR_NEES_SHARE_ABOVE = 5.0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(andes_case_files("npcc") is None, reason="NPCC's data come from ANDES, not installed")
+def test_the_ukf_on_npcc_is_consistent_where_its_sigma_points_stay_near():
+    """On 382 states the UKF's points lie sqrt(382) = 19.5 prior standard deviations out (the
+    least any points with non-negative weights can, `baselines.sigma_points.MerweSigmaPoints`):
+    at the default prior (0.05 rad, 0.01 pu) about 1 rad and 0.2 pu, and the filter is
+    overconfident from the first reports on; with a narrower prior it is consistent, so f, h,
+    Q and R of the 48-machine model are right and the spread is what fails."""
+    kwargs = {"episodes": 2, "seed": SEED, "episode_length_s": 1.0}
+    narrow = evaluate(NPCC, ["ukf"], **kwargs, **NPCC_NARROW_PRIOR).estimators["ukf"]
+    lo, hi = NEES_SHARE_BOUNDS
+    assert narrow.nees_dof == 382 and lo * narrow.nees_dof <= narrow.nees_mean <= hi * narrow.nees_dof
+    assert narrow.divergence_rate == 0.0
+    default = evaluate(NPCC, ["ukf"], **kwargs).estimators["ukf"]
+    assert default.nees_mean > NPCC_DEFAULT_PRIOR_NEES_SHARE_ABOVE * default.nees_dof
 
 
 @pytest.mark.slow
