@@ -52,6 +52,19 @@ def median_time_s(func: Callable[[], object], repeats: int) -> float:
     return statistics.median(samples)
 
 
+#: The fewest repeats of `trigonometry_time_s` (one call is microseconds: a median of few is noise).
+TRIGONOMETRY_MIN_REPEATS = 20
+
+
+def trigonometry_time_s(angles_rad, repeats: int) -> float:
+    """Median time of the cos and sin of ``angles_rad`` (any shape): what each derivative evaluation
+    of the swing equations spends on trigonometry, the part of an RK4 step numpy cannot batch away
+    (libm element by element, no SIMD float64 sine or cosine below AVX-512)."""
+    import numpy as np
+
+    return median_time_s(lambda: (np.cos(angles_rad), np.sin(angles_rad)), max(repeats, TRIGONOMETRY_MIN_REPEATS))
+
+
 def yes(flag: bool) -> str:
     """``yes`` or ``NO`` (a missed target stands out)."""
     return "yes" if flag else "NO"

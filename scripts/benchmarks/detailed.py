@@ -7,7 +7,6 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from benchmarks.common import BenchArgs, Table, median_time_s, yes
 
@@ -61,12 +60,25 @@ print(json.dumps({"setup_s": t1 - t0, "tds_s": t2 - t1, "h": ss.TDS.config.tstep
 """
 
 
-def _andes_cases_dir() -> Path | None:
-    """ANDES's bundled cases, located without importing ANDES (it is run in a subprocess)."""
+def andes_installed() -> bool:
+    """Whether ANDES can be run (it is found, not imported: GPL, run in a subprocess only)."""
     import importlib.util
 
-    spec = importlib.util.find_spec("andes")
-    return None if spec is None else Path(spec.submodule_search_locations[0]) / "cases"
+    return importlib.util.find_spec("andes") is not None
+
+
+def run_andes_tds(spec: dict) -> dict:
+    """One ANDES time-domain simulation in a subprocess (`_ANDES_RUNNER`, given ``spec`` as JSON):
+    its printed result (``tds_s``, ``setup_s``, ``h``, ``t_final``, ...). Raises RuntimeError with
+    the last line of its stderr when it fails."""
+    import json
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-c", _ANDES_RUNNER, json.dumps(spec)], capture_output=True, text=True,
+                          check=False)
+    if done.returncode:
+        raise RuntimeError(f"ANDES run failed: {done.stderr.strip().splitlines()[-1:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def _random_detailed_faults(case, power_flow, n, rng):
@@ -151,12 +163,10 @@ def _trapezoid(system, h_s: float, t_end_s: float):
 
 def bench_detailed(args: BenchArgs) -> Table:
     """Detailed dynamics: batched NPCC faults vs ANDES, RK4 vs trapezoidal accuracy, derivative cost."""
-    import json as json_module
-    import subprocess
-
     import numpy as np
 
     from psdse_gym.cases import load_case
+    from psdse_gym.cases.library import andes_case_files
     from psdse_gym.dynamics import BusFault, FaultClear, LineTrip, Scenario
     from psdse_gym.dynamics.detailed.integrate import CHUNK_EPISODES, run_rk4, run_solve_ivp
     from psdse_gym.dynamics.detailed.system import build_detailed_system
@@ -218,11 +228,11 @@ def bench_detailed(args: BenchArgs) -> Table:
             f"{1e3 * each:.1f} ms ({1e6 * each / _REPORT_EVALUATIONS / batch:.1f} us per f(x) per episode)")
 
     # --- NPCC: batched faults vs ANDES
-    cases_dir = _andes_cases_dir()
-    if cases_dir is None:
+    files = andes_case_files("npcc")
+    if files is None or not andes_installed():
         table.notes.append("ANDES is not installed: no NPCC data and no ANDES timing")
         return table
-    raw, dyr = cases_dir / "npcc" / "npcc.raw", cases_dir / "npcc" / "npcc_full.dyr"
+    raw, dyr = files
     npcc = load_case(raw, dyr=dyr)
     power_flow = solve_power_flow(npcc)
     rng = np.random.default_rng(_DETAILED_SEED)
@@ -245,12 +255,11 @@ def bench_detailed(args: BenchArgs) -> Table:
     first = drawn[0][1]
     for h in (None, _DETAILED_DT_S):
         spec = {"raw": str(raw), "dyr": str(dyr), "xf": _DETAILED_FAULT_X_PU, "t_end": sizes.t_end_s, "h": h, **first}
-        done = subprocess.run([sys.executable, "-c", _ANDES_RUNNER, json_module.dumps(spec)], capture_output=True,
-                              text=True, check=False)
-        if done.returncode:
-            table.notes.append(f"ANDES run failed: {done.stderr.strip().splitlines()[-1:]}")
+        try:
+            andes = run_andes_tds(spec)
+        except RuntimeError as failed:
+            table.notes.append(str(failed))
             continue
-        andes = json_module.loads(done.stdout.strip().splitlines()[-1])
         ratio = andes["tds_s"] / ours_each_s
         label = "its default step" if h is None else f"h = 1/{round(1 / h)} s"
         row(f"ANDES, one scenario, {label} (h = {andes['h']:.4g} s): TDS time (+ load/setup/PF)",

@@ -7,7 +7,7 @@ import statistics
 import time
 from dataclasses import dataclass
 
-from benchmarks.common import BenchArgs, Table, median_time_s
+from benchmarks.common import BenchArgs, Table, median_time_s, trigonometry_time_s
 
 
 @dataclass(frozen=True)
@@ -34,13 +34,6 @@ _ENV_TARGET_VS_SYNC = 30.0
 _ENV_TARGET_OVERHEAD = 0.30
 #: Episode draws timed alone (the per-episode work no batching removes).
 _ENV_DRAWS_TIMED = 16
-
-
-def _timed(func) -> float:
-    """Seconds of one call of ``func()``."""
-    start = time.perf_counter()
-    func()
-    return time.perf_counter() - start
 
 
 def _time_episode(env, seed, actions, n_steps) -> tuple[float, float]:
@@ -108,13 +101,11 @@ def bench_env(args: BenchArgs) -> Table:
     # flow, Kron reduction of each stage, measurement matrices), paid alike by a scalar env.
     v_engine = venv.unwrapped.engine
     draw_rng = np.random.default_rng(_ENV_SEED)
-    draw_s = statistics.median(
-        _timed(lambda: v_engine._draw_one(draw_rng, None, None)) for _ in range(_ENV_DRAWS_TIMED)
-    )
+    draw_s = median_time_s(lambda: v_engine._draw_one(draw_rng, None, None), _ENV_DRAWS_TIMED)
     # And what the batched truth simulation cannot shed: the cos and sin of every angle at each of
     # RK4's four evaluations per sub-step (libm, element by element), per episode.
     angles = v_engine.x_true[:, 0, : engine.n_machines].copy()
-    trig_s = median_time_s(lambda: (np.cos(angles), np.sin(angles)), max(args.repeats, 20))
+    trig_s = trigonometry_time_s(angles, args.repeats)
     truth_trig_s = 4 * n_steps * engine.config.substeps_per_report * trig_s / n
     venv.close()
 

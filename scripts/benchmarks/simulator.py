@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from benchmarks.common import BenchArgs, Table, median_time_s, yes
+from benchmarks.common import BenchArgs, Table, trigonometry_time_s, yes
 
 
 @dataclass(frozen=True)
@@ -79,15 +79,11 @@ def _andes_rows(
     (``ieee39_detailed``: round-rotor machines, exciters, governors; our rows integrate the classical
     model), at its default step and at ours; the fault is ANDES's default near-bolted 1e-4 pu.
     """
-    import json
-    import subprocess
-    import sys
-
-    from benchmarks.detailed import _ANDES_RUNNER, _andes_cases_dir
+    from benchmarks.detailed import andes_installed, run_andes_tds
 
     from psdse_gym.cases.library import DATA_DIR
 
-    if _andes_cases_dir() is None:
+    if not andes_installed():
         notes.append("ANDES is not installed: no ANDES rows")
         return []
     rows = []
@@ -96,13 +92,11 @@ def _andes_rows(
             "raw": str(DATA_DIR / "ieee39_detailed.raw"), "dyr": str(DATA_DIR / "ieee39_detailed.dyr"),
             "xf": _ANDES_FAULT_X_PU, "t_end": t_end_s, "h": h, **trip,
         }
-        done = subprocess.run(
-            [sys.executable, "-c", _ANDES_RUNNER, json.dumps(spec)], capture_output=True, text=True, check=False
-        )
-        if done.returncode:
-            notes.append(f"ANDES run failed: {done.stderr.strip().splitlines()[-1:]}")
+        try:
+            andes = run_andes_tds(spec)
+        except RuntimeError as failed:
+            notes.append(str(failed))
             continue
-        andes = json.loads(done.stdout.strip().splitlines()[-1])
         label = "its default step" if h is None else f"our step 1/{round(1 / h)} s"
         if abs(andes["t_final"] - t_end_s) > 1e-6:
             notes.append(f"ANDES ({label}) stopped at t = {andes['t_final']:.4g} s of {t_end_s:g} s: no row")
@@ -197,7 +191,7 @@ def bench_simulator(args: BenchArgs) -> Table:
     # The floor of a batched RK4 step in numpy: the cos and sin of every angle at each of its four
     # derivative evaluations (libm, element by element), with everything else free.
     angles = system.x0[:, : system.n_machines].copy()
-    trig_s = median_time_s(lambda: (np.cos(angles), np.sin(angles)), max(args.repeats, 20))
+    trig_s = trigonometry_time_s(angles, args.repeats)
     floor_s = 4 * steps * trig_s
     vs_ivp_floor = ivp_each_s * n / floor_s
     system_mib = sum(getattr(system, f).nbytes for f in system.__dataclass_fields__) / 2**20

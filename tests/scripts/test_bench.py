@@ -71,7 +71,6 @@ def test_json_output_is_written_atomically(bench, tmp_path, monkeypatch, capsys)
     assert [p.name for p in tmp_path.iterdir()] == ["bench.json"]
 
 
-
 #: The ratio rows of the hot-path sections that a floor row must follow (label prefixes).
 FLOORED_ROWS = {
     "sim": ("batched RK4 / solve_ivp loop", "ANDES TDS / ours per scenario (our step"),
