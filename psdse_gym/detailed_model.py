@@ -42,6 +42,7 @@ Shapes: ``x (B, N)`` or ``(B, K, N)`` (sigma points, particles), ``stage (B,)``,
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping, Sequence
 from dataclasses import fields
 
 import numpy as np
@@ -87,6 +88,35 @@ DETAILED_PROCESS_NOISE_FLOOR = 1e-16
 #: EMF behind x'_d once ``x'_q = x'_d``, not GENROU's behind x'_q.
 #: The unknown-input model's P_m is the plant's, but a signal of its governor, not a state.
 NOT_THE_PLANTS = {"exact": (), "two-axis": ("e_d1_pu",), "classical": ("delta_rad",), "unknown-input": ("pm_pu",)}
+
+
+#: The per-episode attributes besides the measurement matrices that `DetailedSystemModel.episode_arrays`
+#: stores (the matrices are ``"mats.<field>"``).
+EPISODE_ARRAY_FIELDS = ("stage_gu", "stage_gw", "available", "revealed_stages", "prior_mean", "prior_cov",
+                        "process_noise_cov")
+
+
+def concatenate_episode_arrays(parts: Sequence[Mapping[str, NDArray]]) -> dict[str, NDArray]:
+    """`DetailedSystemModel.episode_arrays` of several models joined along the episode axis.
+
+    The stage factors of models that held stage changes of different widths are padded with
+    zero columns of ``stage_gu`` and zero rows of ``stage_gw`` to the widest (as `set_episode`
+    pads a model's own rows): ``gu gw`` is unchanged.
+    """
+    width = max(int(np.shape(p["stage_gu"])[-1]) for p in parts)
+    padded = []
+    for p in parts:
+        extra = width - int(np.shape(p["stage_gu"])[-1])
+        p = dict(p)
+        if extra:
+            gu, gw = np.asarray(p["stage_gu"]), np.asarray(p["stage_gw"])
+            slots = np.arange(gu.shape[1])
+            hidden = np.where(slots[None, :] > np.asarray(p["revealed_stages"])[:, None], np.nan, 0.0)  # (E, S)
+            p["stage_gu"] = np.concatenate([gu, np.broadcast_to(hidden[:, :, None, None], (*gu.shape[:3], extra))], -1)
+            p["stage_gw"] = np.concatenate(
+                [gw, np.broadcast_to(hidden[:, :, None, None], (*gw.shape[:2], extra, gw.shape[3]))], -2)
+        padded.append(p)
+    return {k: np.concatenate([p[k] for p in padded]) for k in padded[0]}
 
 
 def estimator_records(records, choice: str) -> tuple:
@@ -277,10 +307,40 @@ class DetailedSystemModel(StageSlots):
         )
 
     def episode_arrays(self, rows: NDArray[np.int64] | slice = slice(None)) -> dict[str, NDArray]:
-        """Copies of the per-episode prior, Q and channel availability of ``rows`` (what a dataset
-        stores of the model; the stage factors, whose width differs between batches, are not)."""
-        return {name: np.array(getattr(self, name)[rows])
-                for name in ("available", "prior_mean", "prior_cov", "process_noise_cov")}
+        """Copies of the per-episode arrays of ``rows``, named ``"mats.<field>"`` / ``"<attribute>"``
+        (what a dataset stores of the model; `with_episode_arrays` takes them back).
+
+        The stage factors ``stage_gu (E, S, 2n, 2R)`` and ``stage_gw (E, S, 2R, 2n)`` are as wide
+        as the widest stage change this model has held (`concatenate_episode_arrays` joins
+        arrays of different widths); stages not revealed are NaN, as in the model.
+        """
+        out = {f"mats.{f.name}": np.array(getattr(self.mats, f.name)[rows]) for f in fields(MeasurementMatrices)}
+        for name in EPISODE_ARRAY_FIELDS:
+            out[name] = np.array(getattr(self, name)[rows])
+        return out
+
+    def with_episode_arrays(self, arrays: Mapping[str, NDArray]) -> DetailedSystemModel:
+        """A model of the same system whose episodes are the stored ``arrays`` (`episode_arrays`'
+        names, ``E`` episodes first): what a learned filter trains on. Candidates are not kept."""
+        missing = [name for name in (*EPISODE_ARRAY_FIELDS, *(f"mats.{f.name}" for f in fields(MeasurementMatrices)))
+                   if name not in arrays]
+        if missing:
+            raise ConfigError(f"arrays lack the detailed model's episode arrays {missing}; got {sorted(arrays)}")
+        out = copy.copy(self)
+        for name in EPISODE_ARRAY_FIELDS:
+            setattr(out, name, np.array(arrays[name]))
+        out.mats = MeasurementMatrices(**{f.name: np.array(arrays[f"mats.{f.name}"])
+                                          for f in fields(MeasurementMatrices)})
+        out.candidates, out.candidate_labels = None, ()
+        out.batch_size = int(out.prior_mean.shape[0])
+        shapes = {name: np.shape(getattr(out, name))[:2] for name in ("stage_gu", "stage_gw", "available")}
+        if any(shape != (out.batch_size, self.n_stages) for shape in shapes.values()) or out.prior_mean.shape[1:] != (
+                self.n_states,):
+            raise ConfigError(
+                f"arrays of {shapes} (episodes, stages) and a prior of {out.prior_mean.shape} do not fit this model's "
+                f"{self.n_stages} stages and {self.n_states} states"
+            )
+        return out
 
     # ------------------------------------------------------- helpers
     def _stage_rows(self, x: NDArray, stage: NDArray) -> NDArray[np.int64]:

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 
 import psdse_gym
 from psdse_gym.atomic import atomic_open
+from psdse_gym.detailed_model import concatenate_episode_arrays
 from psdse_harness.sweep import SweepConfig, batch_envs, run_units, seed_chunks
 from psdse_harness.units import SweepError, UnitOutput, spec_digest
 from psdse_gym.envs.registration import canonical_env_kwargs, registered_kwargs
@@ -48,7 +49,7 @@ from psdse_gym.errors import PsdseError
 logger = logging.getLogger(__name__)
 
 #: Bumped whenever the arrays or the metadata of a cached dataset change meaning.
-DATASET_FORMAT = 2
+DATASET_FORMAT = 3
 #: First seed of each split. The test range starts at the harness's default seed (0), so
 #: ``evaluate(env_id, ..., seed=0)`` scores episodes that no training run has seen.
 TEST_SEED_START = 0
@@ -312,7 +313,7 @@ def generate_dataset(
     if outcome.failures:
         raise SweepError(f"dataset generation for {env_id} seeds {seeds.start}..{seeds.stop - 1}: {outcome.summary()}")
     parts = [outcome.outputs[u.name] for u in units]
-    stacked = {k: np.concatenate([p.arrays[k] for p in parts]) for k in parts[0].arrays}
+    stacked = _concatenate([p.arrays for p in parts])
     structure = parts[0].meta["structure"]
     metadata = {**dataset_metadata(env_id, {**registered_kwargs(env_id), **env_kwargs}, seeds), "structure": structure}
     model = {k.removeprefix("model__"): stacked.pop(k) for k in list(stacked) if k.startswith("model__")}
@@ -378,8 +379,7 @@ class DatasetUnit:
             structure = structure or envs.unwrapped.model.structure.to_dict()
             if progress is not None:
                 progress.update(envs.num_envs)
-        arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        return UnitOutput(arrays=arrays, meta={"structure": structure})
+        return UnitOutput(arrays=_concatenate(parts), meta={"structure": structure})
 
 
 def dataset_units(
@@ -390,6 +390,18 @@ def dataset_units(
     chunks = seed_chunks(seeds.start, len(seeds), batch_size, chunk_episodes)
     batch = min(batch_size, len(seeds))
     return [DatasetUnit(env_id, start, size, batch, dict(env_kwargs or {})) for start, size in chunks]
+
+
+def _concatenate(parts: list[Mapping[str, NDArray]]) -> dict[str, NDArray]:
+    """Batches' arrays joined along the episode axis; a detailed model's stage factors, whose width
+    is each batch's widest stage change, padded to the widest (`concatenate_episode_arrays`)."""
+    model_keys = [k for k in parts[0] if k.startswith("model__")]
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k not in model_keys}
+    models = [{k.removeprefix("model__"): p[k] for k in model_keys} for p in parts]
+    joined = concatenate_episode_arrays(models) if "stage_gu" in models[0] else {
+        k: np.concatenate([m[k] for m in models]) for k in models[0]}
+    out.update({f"model__{k}": v for k, v in joined.items()})
+    return out
 
 
 def _record(envs: Any, seed: int) -> dict[str, NDArray]:

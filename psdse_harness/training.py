@@ -56,9 +56,10 @@ from baselines.learned.gaussian import error_scale, gaussian_nll
 from baselines.learned.networks import build_network
 from psdse_gym.atomic import atomic_open
 from psdse_harness.datasets import EpisodeDataset
-from psdse_gym.envs.registration import canonical_env_kwargs, is_detailed, registered_kwargs
+from psdse_gym.envs.registration import NON_ENV_KWARGS, canonical_env_kwargs, is_detailed, registered_kwargs
 from baselines.learned.gru import GRUNet
 from baselines.learned.kalmannet import KalmanNetNet
+from baselines.learned.numpy_model import NumpyModel
 from baselines.learned.torch_model import DTYPE, TorchSystemModel, wrap_angle
 from psdse_gym.model import ModelStructure
 
@@ -128,12 +129,6 @@ class TrainConfig:
         if not isinstance(self.env_kwargs, dict):
             raise TrainingError(f"env_kwargs must be a dict, got {type(self.env_kwargs).__name__}")
         real("nll_weight", self.nll_weight, TrainingError, low=0.0)
-        if self.model == "kalmannet" and is_detailed(self.env_id):
-            raise TrainingError(
-                f"env_id {self.env_id!r} is a detailed-dynamics env; KalmanNet runs the classical envs' swing model "
-                "in torch (its f and h), which the detailed models have no torch version of: train the GRU there "
-                "(model='gru'), or KalmanNet on a classical id (psdse_gym.envs.registration.TASK_IDS)"
-            )
 
     @property
     def hidden(self) -> int:
@@ -143,16 +138,35 @@ class TrainConfig:
         return asdict(self)
 
 
-def batch_tensors(data: EpisodeDataset) -> dict[str, Any]:
-    """The dataset as torch tensors, with its `TorchSystemModel` (None for a detailed model: it has
-    no torch version, and the GRU needs none)."""
+def batch_tensors(data: EpisodeDataset, template: Any = None) -> dict[str, Any]:
+    """The dataset as torch tensors, with its model: a `TorchSystemModel` of a classical env's
+    episodes; a `NumpyModel` of a detailed env's, on ``template``'s system (`detailed_template`;
+    None: no model, which the GRU does not need)."""
     structure = ModelStructure.from_dict(data.structure)
+    if not structure.state_kinds:
+        model: Any = TorchSystemModel(structure, data.model)
+    elif template is not None:
+        if template.structure != structure:
+            raise TrainingError("the dataset's model structure differs from its env's made with the same kwargs today "
+                                "(a dataset from another version of the env)")
+        model = NumpyModel.from_episode_arrays(template, data.model)
+    else:
+        model = None
     return {
         "z": torch.as_tensor(data.z, dtype=DTYPE), "mask": torch.as_tensor(data.mask),
         "stage": torch.as_tensor(data.stage, dtype=torch.long), "x_true": torch.as_tensor(data.x_true, dtype=DTYPE),
-        "prior_mean": torch.as_tensor(data.prior_mean, dtype=DTYPE),
-        "model": None if structure.state_kinds else TorchSystemModel(structure, data.model), "structure": structure,
+        "prior_mean": torch.as_tensor(data.prior_mean, dtype=DTYPE), "model": model, "structure": structure,
     }
+
+
+def detailed_template(env_id: str, env_kwargs: Mapping[str, Any]) -> Any:
+    """The `DetailedSystemModel` of a detailed env (its estimator's system, a batch of one) that a
+    dataset's stored episode arrays go on."""
+    env = gym.make(env_id, **{k: v for k, v in env_kwargs.items() if k not in NON_ENV_KWARGS})
+    try:
+        return env.unwrapped.model
+    finally:
+        env.close()
 
 
 def sequence_loss(x_hat: torch.Tensor, x_true: torch.Tensor, structure: ModelStructure | None = None) -> torch.Tensor:
@@ -263,8 +277,11 @@ class Trainer:
                  network: torch.nn.Module | None = None, optimizer_state: Mapping[str, Any] | None = None):
         self.config = config
         self.train_data, self.validation_data = train, validation
-        self.train = batch_tensors(train)
-        self.validation = batch_tensors(validation)
+        template = None
+        if config.model == "kalmannet" and is_detailed(config.env_id):
+            template = detailed_template(config.env_id, config.env_kwargs)
+        self.train = batch_tensors(train, template)
+        self.validation = batch_tensors(validation, template)
         train_seeds = range(int(train.seeds[0]), int(train.seeds[-1]) + 1)
         self.network = network if network is not None else new_network(config, self.train, train_seeds)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr)

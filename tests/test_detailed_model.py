@@ -25,7 +25,7 @@ from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
 from psdse_gym.dynamics.detailed.measurement import detailed_measurement_matrices
 from psdse_gym.dynamics.detailed.system import build_detailed_system
 from psdse_gym.dynamics.events import Scenario
-from psdse_gym.errors import SimulationError, StageNotRevealedError
+from psdse_gym.errors import ConfigError, SimulationError, StageNotRevealedError
 from psdse_gym.grid.powerflow import solve_power_flow
 from psdse_gym.measurements.config import PMUConfig
 from psdse_gym.measurements.layout import build_layout
@@ -246,3 +246,40 @@ def test_unknown_inputs_random_walk_and_start_at_the_plants_values():
     np.testing.assert_allclose(model.system.x0[0, efd], engine.x_true[0, 0, efd], rtol=0, atol=1e-12)
     x = model.system.x0
     np.testing.assert_allclose(model.f(x, np.array([0])), x, rtol=0, atol=1e-9)  # an equilibrium
+
+
+def test_stored_episode_arrays_give_back_the_model_and_join_across_widths():
+    """What a dataset stores of a detailed model rebuilds it (f and h bit for bit); models whose
+    stage changes differ in width join with zero-padded factors and the same f and h."""
+    from psdse_gym.detailed_model import concatenate_episode_arrays
+
+    envs = gym.make_vec("psdse_gym/Kundur-Clean-v1", num_envs=3, vectorization_mode="vector_entry_point",
+                        episode_length_s=0.5)
+    envs.reset(seed=4)
+    for _ in range(20):  # past the fault: every row has its fault stage revealed
+        envs.step(np.zeros((3, envs.unwrapped.model.n_states)))
+    live = envs.unwrapped.model
+    x = live.prior_mean + 1e-3 * np.random.default_rng(0).standard_normal(live.prior_mean.shape)
+    stage = np.minimum(live.revealed_stages, 1)
+    rebuilt = live.with_episode_arrays(live.episode_arrays())
+    np.testing.assert_array_equal(rebuilt.f(x, stage), live.f(x, stage))
+    np.testing.assert_array_equal(rebuilt.h(x, stage), live.h(x, stage))
+
+    # A batch whose widest stage change is two columns wider: row 0 is padded to its width.
+    wider = live.episode_arrays(slice(1, 3))
+    gu, gw = wider["stage_gu"], wider["stage_gw"]
+    wider["stage_gu"] = np.concatenate([gu, np.zeros((*gu.shape[:3], 2))], -1)
+    wider["stage_gw"] = np.concatenate([gw, np.zeros((*gw.shape[:2], 2, gw.shape[3]))], -2)
+    joined = concatenate_episode_arrays([live.episode_arrays(slice(0, 1)), wider])
+    width = live.stage_gu.shape[-1]
+    assert joined["stage_gu"].shape[-1] == width + 2
+    hidden = np.arange(live.n_stages) > live.revealed_stages[0]
+    assert np.isnan(joined["stage_gu"][0, hidden, :, width:]).all()
+    assert not joined["stage_gu"][0, ~hidden, :, width:].any()
+    assert not joined["stage_gw"][0, ~hidden, width:].any()
+    padded = live.with_episode_arrays(joined)
+    np.testing.assert_allclose(padded.f(x, stage), live.f(x, stage), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(padded.h(x, stage), live.h(x, stage), rtol=0, atol=1e-14)
+    with pytest.raises(ConfigError, match=r"lack the detailed model's episode arrays \['stage_gu'\]"):
+        live.with_episode_arrays({k: v for k, v in live.episode_arrays().items() if k != "stage_gu"})
+    envs.close()

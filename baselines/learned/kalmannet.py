@@ -20,8 +20,16 @@ fault transient):
     F4  forward evolution diff.  x^+_{k-1} - x^+_{k-2}    / training-set RMS of true state increments
 
 plus the delivery mask, the one-hot stage, a first-report flag and the saturating report
-count. ``s_x`` (`GAIN_STATE_SCALE`: 1e-3 rad, 1e-2 rad/s, about the error of a good
-estimate) and the PMU sigmas make the network's output a dimensionless gain of order 0.1-1.
+count. ``s_x`` (`baselines.learned.gaussian.error_scale` of each state's kind: 1e-3 rad,
+1e-2 rad/s, 1e-3 pu for a detailed model's other states, about the error of a good estimate)
+and the PMU sigmas make the network's output a dimensionless gain of order 0.1-1.
+
+The model. On the classical envs f and h are `TorchSystemModel` (the swing model in torch) and
+training back-propagates through them. On the detailed envs they are the numpy model's own,
+through `baselines.learned.numpy_model.NumpyModel`, outside autograd: each gain is trained on
+the posterior error of its report given the prior the filter reached (that module says why
+this is the Kalman gain's own criterion, and what back-propagating through f would cost).
+The state is the estimator model's whole state (N entries, ``2n`` on the classical model).
 
 Covariance. The error covariance of x^+_k comes from a learned Gaussian head on the gain
 GRU's state (linear-tanh-linear to a Cholesky factor, `baselines.learned.gaussian`), not from
@@ -56,11 +64,11 @@ from baselines.base import Report
 from baselines.learned.estimator import LearnedEstimator
 from baselines.learned.gaussian import cholesky_from_raw, covariance, error_scale, n_factor_entries
 from baselines.learned.gru import COV_INIT_WEIGHT_SCALE, STEPS_SATURATION, STD_FLOOR
+from baselines.learned.numpy_model import NumpyModel
 from baselines.learned.torch_model import DTYPE, TorchSystemModel, wrap_angle
+from psdse_gym.detailed_model import DetailedSystemModel
 from psdse_gym.model import ModelStructure
 
-#: The state scale s_x of the gain's normalization: rad for the angles, rad/s for the speeds.
-GAIN_STATE_SCALE = (1e-3, 1e-2)
 #: Factor on the output layer's initial weights when its bias is set to a known gain.
 GAIN_INIT_WEIGHT_SCALE = 0.1
 
@@ -124,9 +132,9 @@ class KalmanNetNet(nn.Module):
         super().__init__()
         self.structure = structure
         self.hidden_size = int(hidden_size)
-        n, n2, m, s = structure.n_machines, structure.n_states, structure.n_channels, structure.n_stages
+        n2, m, s = structure.n_states, structure.n_channels, structure.n_stages
         self.n_features = 3 * m + 2 * n2 + s + 2
-        scale = torch.tensor([GAIN_STATE_SCALE[0]] * n + [GAIN_STATE_SCALE[1]] * n, dtype=DTYPE)
+        scale = error_scale(structure.kinds_of_states, structure.speed_unit_rad_s)
         self.register_buffer("sigma", torch.tensor(structure.sigma, dtype=DTYPE), persistent=False)
         self.register_buffer("gain_state_scale", scale)
         self.register_buffer("obs_diff_scale", torch.ones(m, dtype=DTYPE))
@@ -137,7 +145,7 @@ class KalmanNetNet(nn.Module):
                                  nn.Linear(self.hidden_size, n2 * m))
         self.cov_head = nn.Sequential(nn.Linear(self.hidden_size, self.hidden_size), nn.Tanh(),
                                       nn.Linear(self.hidden_size, n_factor_entries(n2)))
-        self.register_buffer("error_scale", error_scale(structure.kinds_of_states), persistent=False)
+        self.register_buffer("error_scale", scale.clone(), persistent=False)
         with torch.no_grad():  # start at L = I: P = S^2, errors of about ERROR_SCALE
             self.cov_head[-1].weight.mul_(COV_INIT_WEIGHT_SCALE)
             self.cov_head[-1].bias.zero_()
@@ -238,15 +246,20 @@ class KalmanNetNet(nn.Module):
     def fit_normalization(self, z: torch.Tensor, mask: torch.Tensor, x_true: torch.Tensor,
                           is_angle: torch.Tensor) -> None:
         """Feature scales from training episodes ``(E, T, .)``: RMS of report-to-report changes."""
-        n = self.structure.n_machines
         dz = z[:, 1:] - z[:, :-1]
         dz = torch.where(is_angle, wrap_angle(dz), dz)
         both = (mask[:, 1:] & mask[:, :-1]).to(DTYPE)
         rms = torch.sqrt((both * dz**2).sum(dim=(0, 1)) / both.sum(dim=(0, 1)).clamp(min=1.0))
         self.obs_diff_scale.copy_(rms.clamp(min=STD_FLOOR))
         dx = x_true[:, 1:] - x_true[:, :-1]
-        dx = torch.cat([wrap_angle(dx[..., :n]), dx[..., n:]], dim=-1)
-        self.state_diff_scale.copy_(torch.sqrt((dx**2).mean(dim=(0, 1))).clamp(min=STD_FLOOR))
+        angles = torch.as_tensor(self.structure.angle_index, dtype=torch.long)
+        dx = dx.index_copy(-1, angles, wrap_angle(dx[..., angles]))
+        # A state the truth has not (NaN in x_true, a detailed estimator model's) keeps the gain's scale.
+        known = torch.isfinite(dx)
+        count = known.sum(dim=(0, 1))
+        mean_square = torch.where(known, dx, torch.zeros_like(dx)).pow(2).sum(dim=(0, 1)) / count.clamp(min=1)
+        scale = torch.where(count > 0, torch.sqrt(mean_square), self.gain_state_scale)
+        self.state_diff_scale.copy_(scale.clamp(min=STD_FLOOR))
 
     @torch.no_grad()
     def set_initial_gain(self, gain: torch.Tensor) -> None:
@@ -262,8 +275,9 @@ class KalmanNetEstimator(LearnedEstimator):
 
     ``KalmanNetEstimator.from_env(env)`` loads the shipped checkpoint for the env's id;
     ``from_env(env, checkpoint=PATH)`` another one. The transition and measurement functions
-    are the env model's, through `TorchSystemModel` (its rows refreshed at every restart and
-    whenever the telemetry shows a new stage).
+    are the env model's, through `TorchSystemModel` on a classical env (its rows refreshed at
+    every restart and whenever the telemetry shows a new stage) and `NumpyModel` on a detailed
+    one (which reads the live model).
 
     Attributes
     ----------
@@ -278,7 +292,9 @@ class KalmanNetEstimator(LearnedEstimator):
 
     def __init__(self, model: Any, network: KalmanNetNet, checkpoint_path: str | None = None):
         super().__init__(model, network, checkpoint_path)
-        self.torch_model = TorchSystemModel.from_system_model(model)
+        live = self.model
+        self.torch_model = NumpyModel(live) if isinstance(live, DetailedSystemModel) else (
+            TorchSystemModel.from_system_model(live))
         self._carry = network.initial_carry(torch.as_tensor(np.array(model.prior_mean), dtype=DTYPE))
 
     @property

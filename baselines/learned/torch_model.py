@@ -95,7 +95,8 @@ class TorchSystemModel:
         if not isinstance(model, SystemModel):
             raise EstimatorError(
                 f"the torch model mirrors the classical envs' SystemModel; got a {type(model).__name__} (a "
-                "detailed-dynamics env's), which it does not take"
+                "detailed-dynamics env's), which it does not take (`baselines.learned.numpy_model.NumpyModel` runs "
+                "those)"
             )
         out = cls(model.structure, model.episode_arrays())
         out.revealed_stages = np.array(model.revealed_stages)

@@ -1,5 +1,5 @@
 """The learned estimators' data path on a detailed env: a dataset in the estimator model's state
-layout, the GRU trained on it and run by the harness; KalmanNet refused by name."""
+layout and model arrays, the GRU and KalmanNet trained on it and run by the harness."""
 
 from __future__ import annotations
 
@@ -60,6 +60,82 @@ def test_the_gru_trains_on_a_detailed_env_and_the_harness_scores_it(detailed_dat
     assert result.nees_dof == 28  # the scored states: every state but the four P_m
     assert result.rmse_delta_deg == pytest.approx(scores["val_rmse_delta_deg"], rel=1e-9)
     assert np.isfinite(result.nees_mean) and result.divergence_rate == 0.0
+
+
+def test_a_detailed_datasets_model_arrays_measure_its_truth_to_the_pmu_noise():
+    """The stored model arrays rebuild each episode's model (stage factors included): h of the
+    true state at each report is the report to within the PMU noise (whitened RMS about 1)."""
+    import gymnasium as gym
+
+    kwargs = {"episode_length_s": 1.5}  # the exact model (every state is the plant's), past fault and trip
+    data = generate_dataset(ENV, range(1_000_000, 1_000_003), kwargs)
+    template = gym.make(ENV, **kwargs).unwrapped.model
+    model = template.with_episode_arrays(data.model)
+    white = []
+    for k in range(data.z.shape[1]):
+        residual = model.residual_z(data.z[:, k], model.h(data.x_true[:, k], data.stage[:, k]))
+        white.append((residual / np.sqrt(model.measurement_noise_var))[data.mask[:, k]])
+    rms = float(np.sqrt(np.mean(np.concatenate(white) ** 2)))
+    assert 0.9 < rms < 1.1, rms
+    assert (data.stage.max(axis=1) == 2).all()  # the fault's and the trip's stage factors are used
+
+
+def test_kalmannet_trains_on_a_detailed_env_and_the_harness_scores_it_as_validation_did(detailed_data, tmp_path):
+    """KalmanNet on the unknown-input model (states the truth has not): the loss falls, and the
+    harness, running the live env's model, gives the validation's numbers from the stored arrays."""
+    torch = pytest.importorskip("torch")
+    from baselines.learned.kalmannet import KalmanNetEstimator
+    from baselines.learned.numpy_model import NumpyModel
+    from psdse_harness.evaluate import evaluate
+    from psdse_harness.training import TrainConfig, Trainer, save_checkpoint, sequence_loss
+
+    config = TrainConfig(model="kalmannet", env_id=ENV, env_kwargs=dict(KWARGS), episodes=len(TRAIN),
+                         validation_episodes=len(VALIDATION), epochs=3, seed=0, batch_size=2, hidden_size=16, lr=3e-3,
+                         tbptt_steps=10, gain_init_episodes=2)
+    trainer = Trainer(config, *detailed_data)
+    assert isinstance(trainer.train["model"], NumpyModel)
+
+    def train_loss() -> float:
+        estimates, _ = trainer.predict(trainer.train)
+        return float(sequence_loss(torch.as_tensor(estimates), trainer.train["x_true"], trainer.network.structure))
+
+    before = train_loss()
+    for epoch in range(1, 4):
+        trainer.train_epoch(epoch)
+    assert np.isfinite(before) and train_loss() < before
+    scores = trainer.validate()
+    assert all(np.isfinite(v) for v in scores.values()), scores
+
+    path = save_checkpoint(tmp_path / "kalmannet.pt", trainer.payload(3, [], {"command": "test"}))
+    result = evaluate(ENV, {"mine": lambda env: KalmanNetEstimator.from_env(env, checkpoint=path)},
+                      episodes=2, seed=VALIDATION.start, **KWARGS).estimators["mine"]
+    assert result.nees_dof == 28
+    assert result.rmse_delta_deg == pytest.approx(scores["val_rmse_delta_deg"], rel=1e-9)
+    assert result.rmse_omega_rad_s == pytest.approx(scores["val_rmse_omega_rad_s"], rel=1e-9)
+
+
+def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_residuals():
+    torch = pytest.importorskip("torch")
+    import gymnasium as gym
+
+    from baselines.learned.numpy_model import NumpyModel
+
+    envs = gym.make_vec(ENV, num_envs=2, vectorization_mode="vector_entry_point", **KWARGS)
+    envs.reset(seed=3)
+    live = envs.unwrapped.model
+    bridge = NumpyModel(live)
+    x = torch.as_tensor(live.prior_mean, dtype=torch.float64).requires_grad_()
+    stage = torch.zeros(2, dtype=torch.long)
+    np.testing.assert_array_equal(bridge.f(x, stage).numpy(), live.f(live.prior_mean, np.zeros(2, dtype=int)))
+    np.testing.assert_array_equal(bridge.h(x, stage).numpy(), live.h(live.prior_mean, np.zeros(2, dtype=int)))
+    assert not bridge.f(x, stage).requires_grad
+    turn = np.where(np.isin(np.arange(live.n_states), live.angle_index), 2 * np.pi, 0.0)
+    shifted = x.detach() + torch.as_tensor(turn)
+    np.testing.assert_allclose(bridge.residual_x(shifted, x).detach().numpy(), 0.0, atol=1e-12)  # angles wrapped
+    bridge.residual_x(x, x.detach() * 0.5).sum().backward()
+    np.testing.assert_array_equal(x.grad.numpy(), 1.0)
+    assert bridge.index(torch.tensor([1])).model.prior_mean.shape == (1, live.n_states)
+    envs.close()
 
 
 def _checkpoint_factory(path):

@@ -131,9 +131,7 @@ def test_bad_configs_are_refused():
         TrainConfig(model="gru", lr=float("nan"))
     with pytest.raises(TrainingError, match=r"seed must be an integer >= 0, got -1"):
         TrainConfig(model="gru", seed=-1)
-    with pytest.raises(TrainingError, match="'psdse_gym/Kundur-Clean-v1' is a detailed-dynamics env; KalmanNet"):
-        TrainConfig(model="kalmannet", env_id="psdse_gym/Kundur-Clean-v1")
-    TrainConfig(model="gru", env_id="psdse_gym/Kundur-Clean-v1")  # the GRU needs no model of its own
+    TrainConfig(model="kalmannet", env_id="psdse_gym/Kundur-Clean-v1")  # the detailed envs take either
 
 
 # ---------------------------------------------------------------------- the script
