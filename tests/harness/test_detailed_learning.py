@@ -34,14 +34,25 @@ def test_a_detailed_dataset_holds_the_estimator_models_state(detailed_data, tmp_
     np.testing.assert_array_equal(loaded.x_true, train.x_true)  # NaN where NaN
 
 
-def test_the_gru_trains_on_a_detailed_env_and_the_harness_scores_it(detailed_data, tmp_path):
+@pytest.mark.parametrize("kind", ["gru", "kalmannet"])
+def test_a_learned_estimator_trains_on_a_detailed_env_and_the_harness_scores_it_as_validation_did(
+        kind, detailed_data, tmp_path):
+    """On the unknown-input model (states the truth has not): the loss falls, and the harness,
+    running the live env's model, gives the validation's numbers (KalmanNet: from the stored
+    model arrays)."""
     torch = pytest.importorskip("torch")
+    from baselines.learned.gru import GRUEstimator
+    from baselines.learned.kalmannet import KalmanNetEstimator
+    from baselines.learned.numpy_model import NumpyModel
     from psdse_harness.evaluate import evaluate
     from psdse_harness.training import TrainConfig, Trainer, save_checkpoint, sequence_loss
 
-    config = TrainConfig(model="gru", env_id=ENV, env_kwargs=dict(KWARGS), episodes=len(TRAIN),
-                         validation_episodes=len(VALIDATION), epochs=3, seed=0, batch_size=2, hidden_size=16, lr=3e-3)
+    extra = {"tbptt_steps": 10, "gain_init_episodes": 2} if kind == "kalmannet" else {}
+    config = TrainConfig(model=kind, env_id=ENV, env_kwargs=dict(KWARGS), episodes=len(TRAIN),
+                         validation_episodes=len(VALIDATION), epochs=3, seed=0, batch_size=2, hidden_size=16, lr=3e-3,
+                         **extra)
     trainer = Trainer(config, *detailed_data)
+    assert isinstance(trainer.train["model"], NumpyModel if kind == "kalmannet" else type(None))
 
     def train_loss() -> float:
         estimates, _ = trainer.predict(trainer.train)
@@ -54,11 +65,13 @@ def test_the_gru_trains_on_a_detailed_env_and_the_harness_scores_it(detailed_dat
     scores = trainer.validate()
     assert all(np.isfinite(v) for v in scores.values()), scores
 
-    path = save_checkpoint(tmp_path / "gru.pt", trainer.payload(3, [], {"command": "test"}))
-    result = evaluate(ENV, {"mine": _checkpoint_factory(path)},
+    path = save_checkpoint(tmp_path / f"{kind}.pt", trainer.payload(3, [], {"command": "test"}))
+    estimator = GRUEstimator if kind == "gru" else KalmanNetEstimator
+    result = evaluate(ENV, {"mine": lambda env: estimator.from_env(env, checkpoint=path)},
                       episodes=2, seed=VALIDATION.start, **KWARGS).estimators["mine"]
     assert result.nees_dof == 28  # the scored states: every state but the four P_m
     assert result.rmse_delta_deg == pytest.approx(scores["val_rmse_delta_deg"], rel=1e-9)
+    assert result.rmse_omega_rad_s == pytest.approx(scores["val_rmse_omega_rad_s"], rel=1e-9)
     assert np.isfinite(result.nees_mean) and result.divergence_rate == 0.0
 
 
@@ -78,40 +91,6 @@ def test_a_detailed_datasets_model_arrays_measure_its_truth_to_the_pmu_noise():
     rms = float(np.sqrt(np.mean(np.concatenate(white) ** 2)))
     assert 0.9 < rms < 1.1, rms
     assert (data.stage.max(axis=1) == 2).all()  # the fault's and the trip's stage factors are used
-
-
-def test_kalmannet_trains_on_a_detailed_env_and_the_harness_scores_it_as_validation_did(detailed_data, tmp_path):
-    """KalmanNet on the unknown-input model (states the truth has not): the loss falls, and the
-    harness, running the live env's model, gives the validation's numbers from the stored arrays."""
-    torch = pytest.importorskip("torch")
-    from baselines.learned.kalmannet import KalmanNetEstimator
-    from baselines.learned.numpy_model import NumpyModel
-    from psdse_harness.evaluate import evaluate
-    from psdse_harness.training import TrainConfig, Trainer, save_checkpoint, sequence_loss
-
-    config = TrainConfig(model="kalmannet", env_id=ENV, env_kwargs=dict(KWARGS), episodes=len(TRAIN),
-                         validation_episodes=len(VALIDATION), epochs=3, seed=0, batch_size=2, hidden_size=16, lr=3e-3,
-                         tbptt_steps=10, gain_init_episodes=2)
-    trainer = Trainer(config, *detailed_data)
-    assert isinstance(trainer.train["model"], NumpyModel)
-
-    def train_loss() -> float:
-        estimates, _ = trainer.predict(trainer.train)
-        return float(sequence_loss(torch.as_tensor(estimates), trainer.train["x_true"], trainer.network.structure))
-
-    before = train_loss()
-    for epoch in range(1, 4):
-        trainer.train_epoch(epoch)
-    assert np.isfinite(before) and train_loss() < before
-    scores = trainer.validate()
-    assert all(np.isfinite(v) for v in scores.values()), scores
-
-    path = save_checkpoint(tmp_path / "kalmannet.pt", trainer.payload(3, [], {"command": "test"}))
-    result = evaluate(ENV, {"mine": lambda env: KalmanNetEstimator.from_env(env, checkpoint=path)},
-                      episodes=2, seed=VALIDATION.start, **KWARGS).estimators["mine"]
-    assert result.nees_dof == 28
-    assert result.rmse_delta_deg == pytest.approx(scores["val_rmse_delta_deg"], rel=1e-9)
-    assert result.rmse_omega_rad_s == pytest.approx(scores["val_rmse_omega_rad_s"], rel=1e-9)
 
 
 def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_residuals():
@@ -136,9 +115,3 @@ def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_
     np.testing.assert_array_equal(x.grad.numpy(), 1.0)
     assert bridge.index(torch.tensor([1])).model.prior_mean.shape == (1, live.n_states)
     envs.close()
-
-
-def _checkpoint_factory(path):
-    from baselines.learned.gru import GRUEstimator
-
-    return lambda env: GRUEstimator.from_env(env, checkpoint=path)
