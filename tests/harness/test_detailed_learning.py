@@ -115,3 +115,36 @@ def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_
     np.testing.assert_array_equal(x.grad.numpy(), 1.0)
     assert bridge.index(torch.tensor([1])).model.prior_mean.shape == (1, live.n_states)
     envs.close()
+
+
+#: The detailed boards' learned checkpoints: (page folder, part, estimator, checkpoint file, env id).
+BOARD_CHECKPOINTS = [
+    ("kundur", 8, "gru", "gru-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1"),
+    ("kundur", 9, "kalmannet", "kalmannet-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1"),
+    ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", "psdse_gym/NewEngland39Detailed-Clean-v1"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page, part, kind, checkpoint, env_id", BOARD_CHECKPOINTS)
+def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, checkpoint, env_id):
+    """The checkpoint beside a detailed board's page, run by the harness on the board's 20 episodes,
+    gives the part's δ and Δω RMSE and NLL (the board's command, without the board)."""
+    pytest.importorskip("torch")
+    import csv
+    from pathlib import Path
+
+    from baselines.learned.gru import GRUEstimator
+    from baselines.learned.kalmannet import KalmanNetEstimator
+    from psdse_harness.evaluate import evaluate
+
+    folder = Path(__file__).resolve().parents[2] / "docs" / "leaderboard-detailed" / page
+    with open(folder / f"leaderboard-{part}.csv", newline="") as handle:
+        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind]
+    estimator = {"gru": GRUEstimator, "kalmannet": KalmanNetEstimator}[kind]
+    path = folder / checkpoint
+    result = evaluate(env_id, {kind: lambda env: estimator.from_env(env, checkpoint=path)}, episodes=20, seed=10_000,
+                      episode_length_s=2.0).estimators[kind]
+    assert result.rmse_delta_deg == pytest.approx(float(row["delta_rmse_deg"]), rel=1e-6)
+    assert result.rmse_omega_rad_s == pytest.approx(float(row["omega_rmse_rad_s"]), rel=1e-6)
+    assert result.nll_mean == pytest.approx(float(row["nll"]), rel=1e-6)
