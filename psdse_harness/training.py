@@ -285,6 +285,11 @@ class Trainer:
         train_seeds = range(int(train.seeds[0]), int(train.seeds[-1]) + 1)
         self.network = network if network is not None else new_network(config, self.train, train_seeds)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr)
+        #: KalmanNet rows restarted from the prior after a non-finite prediction
+        #: (`KalmanNetNet.restart_lost`), and training windows whose loss or gradient was not
+        #: finite (no optimizer step), in the last `train_epoch`.
+        self.restarts = 0
+        self.skipped_windows = 0
         if optimizer_state is not None:
             self.optimizer.load_state_dict(optimizer_state)
 
@@ -316,8 +321,9 @@ class Trainer:
         out, out_chol = [], []
         for start in range(0, z.shape[1], window):
             stop = min(start + window, z.shape[1])
-            xs, chols, carry = net.run(model, carry, z[:, start:stop], mask[:, start:stop], stage[:, start:stop],
-                                       stage_prev)
+            xs, chols, carry, restarts = net.run(model, carry, z[:, start:stop], mask[:, start:stop],
+                                                 stage[:, start:stop], stage_prev, prior)
+            self.restarts += restarts
             if on_window is not None:
                 on_window(self.loss(xs, tensors["x_true"][rows, start:stop], chols))
                 carry = carry.detach()
@@ -335,11 +341,15 @@ class Trainer:
         self.network.train()
         order = np.random.default_rng([config.seed, epoch]).permutation(len(self.train_data))
         losses: list[float] = []
+        self.restarts = self.skipped_windows = 0
 
         def step(loss: torch.Tensor) -> None:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.network.parameters(), config.grad_clip)
+            norm = torch.nn.utils.clip_grad_norm_(self.network.parameters(), config.grad_clip)
+            if not (torch.isfinite(loss) and torch.isfinite(norm)):  # one bad window must not spoil the weights
+                self.skipped_windows += 1
+                return
             self.optimizer.step()
             losses.append(float(loss.detach()))
 
@@ -349,7 +359,11 @@ class Trainer:
             if progress is not None:
                 progress.update(len(rows))
         self.network.eval()
-        return float(np.mean(losses))
+        if self.restarts or self.skipped_windows:
+            logger.warning("epoch %d: %d rollout rows restarted from the prior after a non-finite prediction, "
+                           "%d windows without a step (loss or gradient not finite)", epoch, self.restarts,
+                           self.skipped_windows)
+        return float(np.mean(losses)) if losses else float("nan")
 
     @torch.no_grad()
     def predict(self, tensors: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:

@@ -179,6 +179,24 @@ class KalmanNetNet(nn.Module):
             out[name] = torch.where(rows.reshape(-1, *([1] * (old.dim() - 1))), new, old)
         return KalmanNetCarry(**out)
 
+    @torch.no_grad()
+    def restart_lost(self, model: TorchSystemModel, carry: KalmanNetCarry, stage: torch.Tensor,
+                     prior_mean: torch.Tensor) -> tuple[KalmanNetCarry, torch.Tensor]:
+        """Rows whose prediction, or its measurement in ``stage``, is not finite, started afresh
+        from ``prior_mean`` (the report is then their first), and those rows ``(B,)`` bool.
+
+        An estimate that runs off to where the model overflows would put NaN into the gain
+        network, and in training into every weight's gradient. The estimator does the same as
+        the filters' divergence recovery (`baselines.base.Estimator`), before the update instead
+        of after it, so that training, validation and the harness run one filter.
+        """
+        lost = ~torch.isfinite(carry.x_prior).all(dim=-1)
+        z_hat = model.h(torch.where(lost[:, None], prior_mean, carry.x_prior), stage)
+        lost |= ~torch.isfinite(z_hat).all(dim=-1)
+        if lost.any():
+            carry = self.reset_rows(carry, lost, prior_mean)
+        return carry, lost
+
     # ------------------------------------------------------------ filter
     def predict(self, model: TorchSystemModel, carry: KalmanNetCarry, stage_prev: torch.Tensor) -> KalmanNetCarry:
         """Time update with the model's f; rows with no report yet keep their prior."""
@@ -226,20 +244,24 @@ class KalmanNetNet(nn.Module):
         return covariance(chol, self.error_scale)
 
     def run(self, model: TorchSystemModel, carry: KalmanNetCarry, z: torch.Tensor, mask: torch.Tensor,
-            stage: torch.Tensor, stage_prev: torch.Tensor) -> tuple[torch.Tensor, KalmanNetCarry]:
-        """Several reports ``(B, L, .)`` in a row; ``stage_prev (B,)`` is the stage before the first.
+            stage: torch.Tensor, stage_prev: torch.Tensor, prior_mean: torch.Tensor,
+            ) -> tuple[torch.Tensor, torch.Tensor, KalmanNetCarry, int]:
+        """Several reports ``(B, L, .)`` in a row; ``stage_prev (B,)`` is the stage before the first,
+        ``prior_mean (B, N)`` what a row restarts from (`restart_lost`).
 
-        Returns the posteriors ``(B, L, 2n)``, their covariance factors ``(B, L, 2n, 2n)`` and
-        the carry after the last report.
+        Returns the posteriors ``(B, L, N)``, their covariance factors ``(B, L, N, N)``, the
+        carry after the last report and the number of row restarts.
         """
-        xs, chols = [], []
+        xs, chols, restarts = [], [], 0
         for k in range(z.shape[1]):
             carry = self.predict(model, carry, stage_prev)
+            carry, lost = self.restart_lost(model, carry, stage[:, k], prior_mean)
+            restarts += int(lost.sum())
             carry = self.update(model, carry, z[:, k], mask[:, k], stage[:, k])
             stage_prev = stage[:, k]
             xs.append(carry.x)
             chols.append(carry.chol)
-        return torch.stack(xs, dim=1), torch.stack(chols, dim=1), carry
+        return torch.stack(xs, dim=1), torch.stack(chols, dim=1), carry, restarts
 
     # ------------------------------------------------------------ initialization
     @torch.no_grad()
@@ -321,9 +343,12 @@ class KalmanNetEstimator(LearnedEstimator):
     @torch.no_grad()
     def _update(self, report: Report) -> None:
         self.torch_model.sync(self.model)  # a stage this report shows for the first time
+        stage = torch.as_tensor(report.stage, dtype=torch.long)
+        prior = torch.as_tensor(np.array(self.model.prior_mean), dtype=DTYPE)
+        self._carry, lost = self.network.restart_lost(self.torch_model, self._carry, stage, prior)
+        self.diagnostics["divergences"] += int(lost.sum())
         self._carry = self.network.update(
-            self.torch_model, self._carry, torch.as_tensor(report.z, dtype=DTYPE), torch.as_tensor(report.mask),
-            torch.as_tensor(report.stage, dtype=torch.long),
+            self.torch_model, self._carry, torch.as_tensor(report.z, dtype=DTYPE), torch.as_tensor(report.mask), stage,
         )
         self._x = self._carry.x.numpy().copy()
         self._P = self.network.covariance(self._carry.chol).numpy().copy()

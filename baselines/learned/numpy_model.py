@@ -82,12 +82,18 @@ class NumpyModel:
         """Nothing to copy: the numpy model is read live."""
 
     def f(self, x: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
-        """State after one report interval with the network of ``stage``, ``(B, [K,] N)`` (no gradient)."""
-        return torch.as_tensor(self.model.f(_numpy(x), _numpy(stage)), dtype=DTYPE)
+        """State after one report interval with the network of ``stage``, ``(B, [K,] N)`` (no gradient).
+
+        An estimate far from any operating point may overflow the model: that row comes back
+        non-finite, without numpy's warnings (`KalmanNetNet.restart_lost` restarts and counts it).
+        """
+        with np.errstate(over="ignore", invalid="ignore"):
+            return torch.as_tensor(self.model.f(_numpy(x), _numpy(stage)), dtype=DTYPE)
 
     def h(self, x: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
-        """Noise-free measurements ``(B, [K,] m)`` of ``x`` in ``stage`` (no gradient)."""
-        return torch.as_tensor(self.model.h(_numpy(x), _numpy(stage)), dtype=DTYPE)
+        """Noise-free measurements ``(B, [K,] m)`` of ``x`` in ``stage`` (no gradient; overflow as in `f`)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return torch.as_tensor(self.model.h(_numpy(x), _numpy(stage)), dtype=DTYPE)
 
     def residual_z(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """``a - b`` for measurement vectors, angle channels wrapped to (-pi, pi]."""

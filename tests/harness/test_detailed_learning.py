@@ -148,3 +148,30 @@ def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, 
     assert result.rmse_delta_deg == pytest.approx(float(row["delta_rmse_deg"]), rel=1e-6)
     assert result.rmse_omega_rad_s == pytest.approx(float(row["omega_rmse_rad_s"]), rel=1e-6)
     assert result.nll_mean == pytest.approx(float(row["nll"]), rel=1e-6)
+
+
+def test_a_kalmannet_row_whose_prediction_overflows_restarts_and_leaves_the_gradient_finite(detailed_data):
+    """An estimate far from any operating point overflows the detailed model: that row starts
+    afresh from the prior (counted), the others run on, and no NaN reaches the weights."""
+    torch = pytest.importorskip("torch")
+    from baselines.learned.kalmannet import KalmanNetNet
+    from psdse_harness.training import Trainer, TrainConfig, sequence_loss
+
+    config = TrainConfig(model="kalmannet", env_id=ENV, env_kwargs=dict(KWARGS), episodes=len(TRAIN),
+                         validation_episodes=len(VALIDATION), epochs=1, hidden_size=8, gain_init_episodes=0)
+    trainer = Trainer(config, *detailed_data)
+    net: KalmanNetNet = trainer.network
+    tensors, rows = trainer.train, torch.arange(3)
+    model, prior = tensors["model"].index(rows), tensors["prior_mean"][rows]
+    z, mask, stage = tensors["z"][rows, :5], tensors["mask"][rows, :5], tensors["stage"][rows, :5]
+    carry = net.initial_carry(prior)
+    _, _, carry, restarts = net.run(model, carry, z[:, :2], mask[:, :2], stage[:, :2], stage[:, 0], prior)
+    assert restarts == 0
+    wild = carry.x.clone()
+    wild[1] = 1e200
+    carry = type(carry)(**{**{k: getattr(carry, k) for k in carry.__dataclass_fields__}, "x": wild})
+    xs, chols, after, restarts = net.run(model, carry, z[:, 2:], mask[:, 2:], stage[:, 2:], stage[:, 1], prior)
+    assert restarts == 1 and torch.isfinite(xs).all() and int(after.steps[1]) == 3 and int(after.steps[0]) == 5
+    loss = sequence_loss(xs, tensors["x_true"][rows, 2:5], net.structure)
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)

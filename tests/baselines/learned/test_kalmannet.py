@@ -94,8 +94,10 @@ def test_run_equals_the_estimator_one_report_at_a_time(network, tiny_data):
     model = TorchSystemModel(ModelStructure.from_dict(train.structure), {k: v[rows] for k, v in train.model.items()})
     with torch.no_grad():
         stage = torch.as_tensor(train.stage[rows])
-        x, chol, _ = network.run(model, network.initial_carry(torch.as_tensor(train.prior_mean[rows])),
-                                 torch.as_tensor(train.z[rows]), torch.as_tensor(train.mask[rows]), stage, stage[:, 0])
+        prior = torch.as_tensor(train.prior_mean[rows])
+        x, chol, _, restarts = network.run(model, network.initial_carry(prior), torch.as_tensor(train.z[rows]),
+                                           torch.as_tensor(train.mask[rows]), stage, stage[:, 0], prior)
+    assert restarts == 0
     np.testing.assert_allclose(np.swapaxes(estimates, 0, 1), x.numpy(), rtol=0, atol=PATH_ATOL)
     np.testing.assert_allclose(np.swapaxes(covariances, 0, 1), network.covariance(chol).numpy(), rtol=PATH_RTOL,
                                atol=0)
