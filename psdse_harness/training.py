@@ -196,7 +196,10 @@ def covariance_loss(
     if not scored.all():
         index = scored.nonzero()[:, 0]
         block = (chol @ chol.transpose(-1, -2))[..., index[:, None], index]
-        chol, errors, scale = torch.linalg.cholesky(block), errors[..., index], scale[index]
+        factor, info = torch.linalg.cholesky_ex(block)
+        # A block that is not positive definite (a factor gone non-finite) gives NaN: its window takes no step.
+        chol = torch.where((info == 0)[..., None, None], factor, torch.full_like(factor, float("nan")))
+        errors, scale = errors[..., index], scale[index]
     return gaussian_nll(errors, chol, scale).mean() / errors.shape[-1]
 
 

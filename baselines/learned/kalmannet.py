@@ -69,6 +69,11 @@ from baselines.learned.torch_model import DTYPE, TorchSystemModel, wrap_angle
 from psdse_gym.detailed_model import DetailedSystemModel
 from psdse_gym.model import ModelStructure
 
+#: How far a prediction (rad, rad/s, pu) or its measurement (pu, rad, Hz) may be from the prior
+#: mean (from zero) before the row counts as lost (`KalmanNetNet.restart_lost`): far beyond any
+#: state of a power system (an out-of-step machine's angle gains 2 pi a slip cycle), far below
+#: where float64 overflows in the model or in the network's features.
+LOST_DEVIATION = 1e6
 #: Factor on the output layer's initial weights when its bias is set to a known gain.
 GAIN_INIT_WEIGHT_SCALE = 0.1
 
@@ -182,17 +187,19 @@ class KalmanNetNet(nn.Module):
     @torch.no_grad()
     def restart_lost(self, model: TorchSystemModel, carry: KalmanNetCarry, stage: torch.Tensor,
                      prior_mean: torch.Tensor) -> tuple[KalmanNetCarry, torch.Tensor]:
-        """Rows whose prediction, or its measurement in ``stage``, is not finite, started afresh
-        from ``prior_mean`` (the report is then their first), and those rows ``(B,)`` bool.
+        """Rows whose prediction is lost, started afresh from ``prior_mean`` (the report is then
+        their first), and those rows ``(B,)`` bool. A prediction is lost when it, or its
+        measurement in ``stage``, is not finite or is further than `LOST_DEVIATION` from the
+        prior mean (or from zero).
 
-        An estimate that runs off to where the model overflows would put NaN into the gain
-        network, and in training into every weight's gradient. The estimator does the same as
-        the filters' divergence recovery (`baselines.base.Estimator`), before the update instead
-        of after it, so that training, validation and the harness run one filter.
+        An estimate that runs off to where the model overflows would put NaN or infinity into
+        the gain network, and in training into every weight's gradient. The estimator does what
+        the filters' divergence recovery does (`baselines.base.Estimator`), before the update
+        instead of after it, so that training, validation and the harness run one filter.
         """
-        lost = ~torch.isfinite(carry.x_prior).all(dim=-1)
+        lost = ~(torch.abs(carry.x_prior - prior_mean) <= LOST_DEVIATION).all(dim=-1)  # NaN compares False
         z_hat = model.h(torch.where(lost[:, None], prior_mean, carry.x_prior), stage)
-        lost |= ~torch.isfinite(z_hat).all(dim=-1)
+        lost |= ~(torch.abs(z_hat) <= LOST_DEVIATION).all(dim=-1)
         if lost.any():
             carry = self.reset_rows(carry, lost, prior_mean)
         return carry, lost

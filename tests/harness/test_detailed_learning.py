@@ -151,8 +151,9 @@ def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, 
 
 
 def test_a_kalmannet_row_whose_prediction_overflows_restarts_and_leaves_the_gradient_finite(detailed_data):
-    """An estimate far from any operating point overflows the detailed model: that row starts
-    afresh from the prior (counted), the others run on, and no NaN reaches the weights."""
+    """An estimate that overflows the detailed model, or runs off further than any power system's
+    state: that row starts afresh from the prior (counted), the others run on, and no NaN
+    reaches the weights."""
     torch = pytest.importorskip("torch")
     from baselines.learned.kalmannet import KalmanNetNet
     from psdse_harness.training import Trainer, TrainConfig, sequence_loss
@@ -168,10 +169,12 @@ def test_a_kalmannet_row_whose_prediction_overflows_restarts_and_leaves_the_grad
     _, _, carry, restarts = net.run(model, carry, z[:, :2], mask[:, :2], stage[:, :2], stage[:, 0], prior)
     assert restarts == 0
     wild = carry.x.clone()
-    wild[1] = 1e200
+    wild[1] = 1e200  # overflows the model
+    wild[2, torch.as_tensor(net.structure.angle_index)] += 1e7  # finite through f and h, but no power system's
     carry = type(carry)(**{**{k: getattr(carry, k) for k in carry.__dataclass_fields__}, "x": wild})
     xs, chols, after, restarts = net.run(model, carry, z[:, 2:], mask[:, 2:], stage[:, 2:], stage[:, 1], prior)
-    assert restarts == 1 and torch.isfinite(xs).all() and int(after.steps[1]) == 3 and int(after.steps[0]) == 5
+    assert restarts == 2 and torch.isfinite(xs).all() and int(after.steps[0]) == 5
+    assert int(after.steps[1]) == int(after.steps[2]) == 3
     loss = sequence_loss(xs, tensors["x_true"][rows, 2:5], net.structure)
     loss.backward()
     assert all(torch.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)
