@@ -288,8 +288,8 @@ class Trainer:
         train_seeds = range(int(train.seeds[0]), int(train.seeds[-1]) + 1)
         self.network = network if network is not None else new_network(config, self.train, train_seeds)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr)
-        #: KalmanNet rows restarted from the prior after a non-finite prediction
-        #: (`KalmanNetNet.restart_lost`), and training windows whose loss or gradient was not
+        #: KalmanNet rows restarted from the prior after a lost prediction (not finite, or run
+        #: off; `KalmanNetNet.restart_lost`), and training windows whose loss or gradient was not
         #: finite (no optimizer step), in the last `train_epoch`.
         self.restarts = 0
         self.skipped_windows = 0
@@ -363,7 +363,7 @@ class Trainer:
                 progress.update(len(rows))
         self.network.eval()
         if self.restarts or self.skipped_windows:
-            logger.warning("epoch %d: %d rollout rows restarted from the prior after a non-finite prediction, "
+            logger.warning("epoch %d: %d rollout rows restarted from the prior after a lost prediction, "
                            "%d windows without a step (loss or gradient not finite)", epoch, self.restarts,
                            self.skipped_windows)
         return float(np.mean(losses)) if losses else float("nan")
