@@ -11,12 +11,13 @@ What that means for training. The gain network still learns end to end through e
 truncated-BPTT window along its recurrent state and its features, but a report's prior
 ``x^-_k = f(x^+_{k-1})`` does not pass the gradient back to the previous update: each gain is
 trained to make the report's posterior error small given the prior the filter reached. That
-is the criterion the Kalman gain minimizes (it is myopic by construction: the gain that gives
-the least posterior error at every report also gives the least at every later one in the
-linear-Gaussian case), and the training rollouts are the filter's own, so the priors are the
-ones it meets. Back-propagating through f would need its Jacobian at every report and episode
-(N complex-step evaluations of f: 52 on Kundur's exact model, 123 on the 39-bus one), which
-multiplies the cost of a training step by about that factor.
+is the Kalman gain's own criterion (in the linear-Gaussian case the gain with the least
+posterior error at every report also gives the least at every later one), on the filter's
+own rollouts. What it does not see is credit that arrives later through f: a correction of a
+state the report does not measure (an unknown input, a model's bias) pays off only in the
+reports after it. Back-propagating through f would need its Jacobian at every report and
+episode (N complex-step evaluations of f: 52 on Kundur's exact model, 123 on the 39-bus one),
+which multiplies the cost of a training step by about that factor.
 
 Shapes: ``x (B, N)`` or ``(B, K, N)``; ``stage (B,)`` integer tensor; ``z (B, [K,] m)``.
 """
