@@ -118,10 +118,12 @@ def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_
 
 
 #: The detailed boards' learned checkpoints: (page folder, part, estimator, checkpoint file, env id).
+NE39 = "psdse_gym/NewEngland39Detailed-Clean-v1"
 BOARD_CHECKPOINTS = [
     ("kundur", 8, "gru", "gru-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1"),
     ("kundur", 9, "kalmannet", "kalmannet-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1"),
-    ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", "psdse_gym/NewEngland39Detailed-Clean-v1"),
+    ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
+    ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
 ]
 
 
