@@ -149,7 +149,7 @@ def batch_tensors(data: EpisodeDataset, template: Any = None) -> dict[str, Any]:
         if template.structure != structure:
             raise TrainingError("the dataset's model structure differs from its env's made with the same kwargs today "
                                 "(a dataset from another version of the env)")
-        model = NumpyModel.from_episode_arrays(template, data.model)
+        model = NumpyModel(template.with_episode_arrays(data.model))
     else:
         model = None
     return {
@@ -326,8 +326,8 @@ class Trainer:
             stop = min(start + window, z.shape[1])
             xs, chols, carry, restarts = net.run(model, carry, z[:, start:stop], mask[:, start:stop],
                                                  stage[:, start:stop], stage_prev, prior)
-            self.restarts += restarts
             if on_window is not None:
+                self.restarts += restarts
                 on_window(self.loss(xs, tensors["x_true"][rows, start:stop], chols))
                 carry = carry.detach()
                 xs, chols = xs.detach(), chols.detach()

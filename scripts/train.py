@@ -211,11 +211,10 @@ def run_training(args: Args, argv: list[str]) -> int:
         start = time.perf_counter()
         with progress_bar(total=len(train), desc=f"epoch {epoch}/{args.epochs}", unit="ep", leave=False) as bar:
             train_loss = trainer.train_epoch(epoch, bar)
-        restarts, skipped = trainer.restarts, trainer.skipped_windows  # validation adds its own restarts
         scores = trainer.validate()
         row = {"epoch": epoch, "lr": trainer.optimizer.param_groups[0]["lr"], "train_loss": train_loss, **scores,
                "ukf_rmse_delta_deg": ukf.get("rmse_delta_deg"), "ukf_rmse_omega_rad_s": ukf.get("rmse_omega_rad_s"),
-               "train_restarts": restarts, "skipped_windows": skipped,
+               "train_restarts": trainer.restarts, "skipped_windows": trainer.skipped_windows,
                "epoch_seconds": time.perf_counter() - start}
         history.append(row)
         payload = trainer.payload(epoch, history, training)

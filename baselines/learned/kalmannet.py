@@ -184,25 +184,31 @@ class KalmanNetNet(nn.Module):
             out[name] = torch.where(rows.reshape(-1, *([1] * (old.dim() - 1))), new, old)
         return KalmanNetCarry(**out)
 
-    @torch.no_grad()
     def restart_lost(self, model: TorchSystemModel, carry: KalmanNetCarry, stage: torch.Tensor,
-                     prior_mean: torch.Tensor) -> tuple[KalmanNetCarry, torch.Tensor]:
+                     prior_mean: torch.Tensor) -> tuple[KalmanNetCarry, torch.Tensor, torch.Tensor]:
         """Rows whose prediction is lost, started afresh from ``prior_mean`` (the report is then
-        their first), and those rows ``(B,)`` bool. A prediction is lost when it, or its
-        measurement in ``stage``, is not finite or is further than `LOST_DEVIATION` from the
-        prior mean (or from zero).
+        their first): the carry, those rows ``(B,)`` bool and the measurement ``h(x^-)`` of the
+        carry's prediction in ``stage`` ``(B, m)`` (what `update` compares the report with). A
+        prediction is lost when it, or its measurement, is not finite or is further than
+        `LOST_DEVIATION` from the prior mean (or from zero).
 
         An estimate that runs off to where the model overflows would put NaN or infinity into
         the gain network, and in training into every weight's gradient. The estimator does what
         the filters' divergence recovery does (`baselines.base.Estimator`), before the update
         instead of after it, so that training, validation and the harness run one filter.
         """
-        lost = ~(torch.abs(carry.x_prior - prior_mean) <= LOST_DEVIATION).all(dim=-1)  # NaN compares False
+        with torch.no_grad():
+            lost = ~(torch.abs(carry.x_prior - prior_mean) <= LOST_DEVIATION).all(dim=-1)  # NaN compares False
+        # The measurement of the prediction the update will use: a lost row's is its prior's.
         z_hat = model.h(torch.where(lost[:, None], prior_mean, carry.x_prior), stage)
-        lost |= ~(torch.abs(z_hat) <= LOST_DEVIATION).all(dim=-1)
+        with torch.no_grad():
+            far = ~(torch.abs(z_hat) <= LOST_DEVIATION).all(dim=-1)
+        if far.any():
+            z_hat = torch.where(far[:, None], model.h(prior_mean, stage), z_hat)
+        lost = lost | far
         if lost.any():
             carry = self.reset_rows(carry, lost, prior_mean)
-        return carry, lost
+        return carry, lost, z_hat
 
     # ------------------------------------------------------------ filter
     def predict(self, model: TorchSystemModel, carry: KalmanNetCarry, stage_prev: torch.Tensor) -> KalmanNetCarry:
@@ -234,10 +240,11 @@ class KalmanNetNet(nn.Module):
         return self.gain_state_scale[:, None] * k_normalized / self.sigma, hidden
 
     def update(self, model: TorchSystemModel, carry: KalmanNetCarry, z: torch.Tensor, mask: torch.Tensor,
-               stage: torch.Tensor) -> KalmanNetCarry:
-        """Measurement update with the learned gain, and the posterior's covariance factor."""
+               stage: torch.Tensor, z_hat: torch.Tensor) -> KalmanNetCarry:
+        """Measurement update with the learned gain, and the posterior's covariance factor;
+        ``z_hat = h(x^-, stage)`` (`restart_lost` gives it)."""
         zeros = torch.zeros_like(z)
-        innovation = torch.where(mask, model.residual_z(z, model.h(carry.x_prior, stage)), zeros)
+        innovation = torch.where(mask, model.residual_z(z, z_hat), zeros)
         both = mask & carry.mask_prev & (carry.steps > 0)[:, None]
         obs_diff = torch.where(both, model.residual_z(z, carry.z_prev), zeros)
         gain, hidden = self.gain(carry, innovation, obs_diff, mask, stage)
@@ -262,9 +269,9 @@ class KalmanNetNet(nn.Module):
         xs, chols, restarts = [], [], 0
         for k in range(z.shape[1]):
             carry = self.predict(model, carry, stage_prev)
-            carry, lost = self.restart_lost(model, carry, stage[:, k], prior_mean)
+            carry, lost, z_hat = self.restart_lost(model, carry, stage[:, k], prior_mean)
             restarts += int(lost.sum())
-            carry = self.update(model, carry, z[:, k], mask[:, k], stage[:, k])
+            carry = self.update(model, carry, z[:, k], mask[:, k], stage[:, k], z_hat)
             stage_prev = stage[:, k]
             xs.append(carry.x)
             chols.append(carry.chol)
@@ -352,10 +359,11 @@ class KalmanNetEstimator(LearnedEstimator):
         self.torch_model.sync(self.model)  # a stage this report shows for the first time
         stage = torch.as_tensor(report.stage, dtype=torch.long)
         prior = torch.as_tensor(np.array(self.model.prior_mean), dtype=DTYPE)
-        self._carry, lost = self.network.restart_lost(self.torch_model, self._carry, stage, prior)
+        self._carry, lost, z_hat = self.network.restart_lost(self.torch_model, self._carry, stage, prior)
         self.diagnostics["divergences"] += int(lost.sum())
         self._carry = self.network.update(
             self.torch_model, self._carry, torch.as_tensor(report.z, dtype=DTYPE), torch.as_tensor(report.mask), stage,
+            z_hat,
         )
         self._x = self._carry.x.numpy().copy()
         self._P = self.network.covariance(self._carry.chol).numpy().copy()

@@ -24,7 +24,7 @@ Shapes: ``x (B, N)`` or ``(B, K, N)``; ``stage (B,)`` integer tensor; ``z (B, [K
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -59,12 +59,6 @@ class NumpyModel:
         self.structure: ModelStructure = model.structure
         self.is_angle = torch.tensor(self.structure.is_angle, dtype=torch.bool)
         self.angle_index = torch.as_tensor(np.asarray(model.angle_index), dtype=torch.long)
-
-    @classmethod
-    def from_episode_arrays(cls, template: DetailedSystemModel, arrays: Mapping[str, Any]) -> NumpyModel:
-        """The episodes of stored model ``arrays`` (a dataset's, numpy or torch) on ``template``'s system."""
-        plain = {k: (v.numpy() if isinstance(v, torch.Tensor) else np.asarray(v)) for k, v in arrays.items()}
-        return cls(template.with_episode_arrays(plain))
 
     @property
     def batch_size(self) -> int:
