@@ -387,18 +387,21 @@ class SystemModel(StageSlots):
     def f(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:
         """State after one report interval, with the network of ``stage`` throughout."""
         y, (e, pm, m, d), _ = self._per_episode(x, stage)
-        for _ in range(self.substeps_per_report):
-            x = rk4_step(x, self.dt_s, y, e, pm, m, d)
-        return x
+        return rk4_step(x, self.dt_s, y, e, pm, m, d, n_steps=self.substeps_per_report)
 
     def f_jacobian(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(f(x), F)`` with F = d f / d x ``(B, 2n, 2n)`` exact through the RK4 sub-steps."""
+        """``(f(x), F)`` with F = d f / d x ``(B, 2n, 2n)`` exact through the RK4 sub-steps.
+
+        The state is `f`'s own (the compiled step); F differentiates numpy's RK4 stages, which
+        pass the same states to round-off.
+        """
         y, (e, pm, m, d), _ = self._per_episode(x, stage)
         jac = np.broadcast_to(np.eye(self.n_states), (*x.shape[:-1], self.n_states, self.n_states))
+        z = x
         for _ in range(self.substeps_per_report):
-            x, j_step = rk4_step_jacobian(x, self.dt_s, y, e, pm, m, d)
+            z, j_step = rk4_step_jacobian(z, self.dt_s, y, e, pm, m, d)
             jac = j_step @ jac
-        return x, jac
+        return rk4_step(x, self.dt_s, y, e, pm, m, d, n_steps=self.substeps_per_report), jac
 
     def f_jacobian_averaged(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(f(x), F)`` with F the transition matrix of the interval-averaged swing Jacobian.

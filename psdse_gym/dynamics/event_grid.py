@@ -70,7 +70,13 @@ class EventGridIntegrator:
         self.t0_s = float(t_s)
         self.steps_taken = 0
         self.x = np.array(system.x0 if x is None else x, dtype=float, copy=True)
-        self._stage = system.stage_at(self.t_s)
+        self._set_stage(system.stage_at(self.t_s))
+
+    def _set_stage(self, stage: NDArray[np.int64]) -> None:
+        """Enter ``stage (B,)`` and note each episode's next switch and the earliest of them."""
+        self._stage = stage
+        self._t_event_s = next_switch_time(self.system.t_switch_s, stage)
+        self._t_event_min_s = float(self._t_event_s.min(initial=np.inf))
 
     @property
     def t_s(self) -> float:
@@ -85,24 +91,48 @@ class EventGridIntegrator:
     def _switch_stages(self, changed: NDArray[np.int64], stage: NDArray[np.int64]) -> None:
         """Refresh what the subclass caches per stage for episodes ``changed``, now in ``stage[changed]``."""
 
-    def _steps(self, n_steps: int, advance: Advance) -> NDArray[np.float64]:
-        """Advance ``n_steps`` grid steps with ``advance``; return the new state ``(B, N)``."""
+    def _steps(
+        self, n_steps: int, advance: Advance, advance_plain: Callable[[NDArray, int], NDArray] | None = None
+    ) -> NDArray[np.float64]:
+        """Advance ``n_steps`` grid steps with ``advance``; return the new state ``(B, N)``.
+
+        ``advance_plain(x, k)``, if given, takes ``k`` whole-batch steps of ``dt`` at once (the
+        same numbers as ``k`` calls of ``advance(x, dt, None, None)``): it runs the steps up to
+        the next event of any episode, or to ``n_steps``, in one call.
+        """
         sys = self.system
-        for _ in range(n_steps):
+        remaining = n_steps
+        while remaining > 0:
             t = self.t_s
             t_next = t + self.dt_s
-            inside = next_switch_time(sys.t_switch_s, self._stage) < t_next - EVENT_TIME_TOL_S
-            if not inside.any():
-                self.x = advance(self.x, self.dt_s, None, None)
+            if self._t_event_min_s >= t_next - EVENT_TIME_TOL_S:  # no episode has an event inside
+                if advance_plain is not None:
+                    k = self._steps_before(self._t_event_min_s, remaining)
+                    self.x = advance_plain(self.x, k)
+                else:
+                    k = 1
+                    self.x = advance(self.x, self.dt_s, None, None)
             else:
-                self._step_across_events(t, t_next, inside, advance)
-            self.steps_taken += 1
-            stage = sys.stage_at(self.t_s)
-            changed = np.flatnonzero(stage != self._stage)
-            if changed.size:
-                self._switch_stages(changed, stage)
-                self._stage = stage
+                k = 1
+                self._step_across_events(t, t_next, self._t_event_s < t_next - EVENT_TIME_TOL_S, advance)
+            self.steps_taken += k
+            remaining -= k
+            if self.t_s + EVENT_TIME_TOL_S >= self._t_event_min_s:  # some episode may have switched
+                stage = sys.stage_at(self.t_s)
+                changed = np.flatnonzero(stage != self._stage)
+                if changed.size:
+                    self._switch_stages(changed, stage)
+                    self._set_stage(stage)
         return self.x
+
+    def _steps_before(self, t_event_s: float, most: int) -> int:
+        """How many whole-batch steps from now, one to ``most``, to take before the next stage
+        check: step ``k + 1`` joins them if it starts and ends clear of ``t_event_s`` (the
+        earliest switch of any episode) by more than `EVENT_TIME_TOL_S`."""
+        k = 1
+        while k < most and self.t0_s + (self.steps_taken + k + 1) * self.dt_s < t_event_s - EVENT_TIME_TOL_S:
+            k += 1
+        return k
 
     def _step_across_events(self, t: float, t_next: float, inside: NDArray[np.bool_], advance: Advance) -> None:
         sys = self.system

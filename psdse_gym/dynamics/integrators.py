@@ -1,9 +1,10 @@
-"""Fixed-step integrators of the swing equations: one RK4 step, its exact Jacobian, and the
+"""Fixed-step integrators of the swing equations: RK4 steps, their exact Jacobian, and the
 batched `RK4Integrator` that the simulator and the envs step with.
 
 The RK4 integrator advances all B scenarios of a `SwingSystem` on one time grid with exact
-stops at events (`psdse_gym.dynamics.event_grid`); the common step (no event) is one
-vectorized RK4 over the whole batch.
+stops at events (`psdse_gym.dynamics.event_grid`); the steps between events are one compiled
+call over the whole batch (`psdse_gym.dynamics.swing_kernel`). The Jacobians and sensitivities
+are numpy, on `swing_rhs` and `swing_jacobian`.
 """
 
 from __future__ import annotations
@@ -13,14 +14,93 @@ from numpy.typing import NDArray
 
 from psdse_gym.dynamics.event_grid import EventGridIntegrator, rk4
 from psdse_gym.dynamics.swing import swing_jacobian, swing_rhs
+from psdse_gym.dynamics.swing_kernel import rk4_swing_rows
 from psdse_gym.dynamics.system import SwingSystem
+
+#: Largest system (machines) `rk4_step` integrates with the compiled kernel. Its products are
+#: written loops over SIMD lanes of scenarios; beyond a few dozen machines BLAS's n x n
+#: products (the numpy path) are faster, at batch 1 by far (measured on the reference machine:
+#: the kernel 1.4x faster at 40 machines, 0.9x at 54, 0.02x at 432).
+COMPILED_MAX_MACHINES = 40
 
 
 def rk4_step(
-    x: NDArray, h: float | NDArray, y_red: NDArray, e_mag: NDArray, p_mech: NDArray, m: NDArray, d: NDArray
+    x: NDArray,
+    h: float | NDArray,
+    y_red: NDArray,
+    e_mag: NDArray,
+    p_mech: NDArray,
+    m: NDArray,
+    d: NDArray,
+    n_steps: int = 1,
 ) -> NDArray[np.float64]:
-    """One classical RK4 step (`event_grid.rk4`) of the swing equations, ``x (B, 2n)``, ``h`` scalar or ``(B, 1)``."""
-    return rk4(lambda z: swing_rhs(z, y_red, e_mag, p_mech, m, d), x, h)
+    """``n_steps`` classical RK4 steps (`event_grid.rk4`) of the swing equations.
+
+    Systems of up to `COMPILED_MAX_MACHINES` machines take the compiled kernel
+    (`psdse_gym.dynamics.swing_kernel`), larger ones `rk4_step_numpy` (whose BLAS products
+    are faster there); the choice depends on n alone, so a row's numbers never depend on
+    the batch it is in.
+
+    Parameters
+    ----------
+    x
+        States ``(..., 2n)``: angles (rad), speed deviations (rad/s).
+    h
+        Step, s: a scalar or an array broadcasting against ``x[..., :1]`` (``(B, 1)``).
+    y_red
+        Reduced admittances ``(..., n, n)`` complex pu, whose leading axes broadcast against
+        ``x``'s (``(B, 1, n, n)`` for K sigma points ``(B, K, 2n)`` of B episodes).
+    e_mag, p_mech, m, d
+        |E'| (pu), P_m (pu), M = 2H/omega_s (pu s^2/rad), D (pu per rad/s), each broadcasting
+        against ``(..., n)``.
+    n_steps
+        Steps of ``h`` to take with these arrays.
+
+    Returns
+    -------
+    NDArray
+        The state after the steps, shaped as ``x``; on the compiled path equal to
+        `rk4_step_numpy`'s to round-off (the kernel's own cos, sin and sums).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    lead, n = x.shape[:-1], x.shape[-1] // 2
+    if n > COMPILED_MAX_MACHINES:
+        return rk4_step_numpy(x, h, y_red, e_mag, p_mech, m, d, n_steps)
+    n_rows = int(np.prod(lead, dtype=np.int64))
+    networks = np.asarray(y_red).reshape(-1, n, n)
+    episode = np.broadcast_to(np.arange(networks.shape[0]).reshape(np.shape(y_red)[:-2]), lead).reshape(n_rows)
+
+    def rows(a):
+        return np.ascontiguousarray(np.broadcast_to(a, (*lead, n)), dtype=np.float64).reshape(n_rows, n)
+
+    h_rows = np.ascontiguousarray(np.broadcast_to(np.asarray(h, dtype=np.float64), (*lead, 1))).reshape(n_rows)
+    out = np.empty((n_rows, 2 * n))
+    rk4_swing_rows(
+        np.ascontiguousarray(x).reshape(n_rows, 2 * n), h_rows, int(n_steps),
+        np.ascontiguousarray(networks.real), np.ascontiguousarray(networks.imag), np.ascontiguousarray(episode),
+        rows(e_mag), rows(p_mech), rows(m), rows(d), out,
+    )
+    return out.reshape(x.shape)
+
+
+def rk4_step_numpy(
+    x: NDArray,
+    h: float | NDArray,
+    y_red: NDArray,
+    e_mag: NDArray,
+    p_mech: NDArray,
+    m: NDArray,
+    d: NDArray,
+    n_steps: int = 1,
+) -> NDArray[np.float64]:
+    """`rk4_step` in numpy: `event_grid.rk4` on `swing_rhs`, ``n_steps`` times (same arguments).
+
+    What `rk4_step` runs for systems of more than `COMPILED_MAX_MACHINES` machines, and the
+    plain version the compiled kernel is tested against.
+    """
+    for _ in range(n_steps):
+        x = rk4(lambda z: swing_rhs(z, y_red, e_mag, p_mech, m, d), x, h)
+    return x
 
 
 def rk4_step_jacobian(
@@ -98,10 +178,21 @@ class RK4Integrator(EventGridIntegrator):
 
     def __init__(self, system: SwingSystem, dt_s: float, x: NDArray | None = None, t_s: float = 0.0):
         super().__init__(system, dt_s, x, t_s)
-        self._y = system.y_red[np.arange(system.batch_size), self._stage]
+        self._rows = np.arange(system.batch_size)
+        self._compiled = system.n_machines <= COMPILED_MAX_MACHINES
+        self._y = system.y_red[self._rows, self._stage]
+        # The networks in force, split once per stage change for the kernel.
+        if self._compiled:
+            self._y_re, self._y_im = np.ascontiguousarray(self._y.real), np.ascontiguousarray(self._y.imag)
+        self._h = np.full(system.batch_size, self.dt_s)
+        self._params = tuple(
+            np.ascontiguousarray(a, dtype=np.float64) for a in (system.e_mag_pu, system.m_inertia, system.d_pu)
+        )
 
     def _switch_stages(self, changed: NDArray[np.int64], stage: NDArray[np.int64]) -> None:
-        self._y[changed] = self.system.y_red[changed, stage[changed]]
+        self._y[changed] = y = self.system.y_red[changed, stage[changed]]
+        if self._compiled:
+            self._y_re[changed], self._y_im[changed] = y.real, y.imag
 
     def step(self, n_steps: int = 1, p_mech_pu: NDArray | None = None) -> NDArray[np.float64]:
         """Advance ``n_steps`` grid steps; return the new state ``(B, 2n)``.
@@ -110,13 +201,23 @@ class RK4Integrator(EventGridIntegrator):
         power disturbance held constant, such as the truth's process noise).
         """
         sys = self.system
-        p_mech = sys.p_mech_pu if p_mech_pu is None else p_mech_pu
+        p_mech = np.ascontiguousarray(sys.p_mech_pu if p_mech_pu is None else p_mech_pu, dtype=np.float64)
+        e_mag, m, d = self._params
 
         def advance(x, h, rows, stage):
             if rows is None:
-                return rk4_step(x, h, self._y, sys.e_mag_pu, p_mech, sys.m_inertia, sys.d_pu)
+                return plain(x, 1)
             return rk4_step(
                 x, h, sys.y_red[rows, stage], sys.e_mag_pu[rows], p_mech[rows], sys.m_inertia[rows], sys.d_pu[rows]
             )
 
-        return self._steps(n_steps, advance)
+        def plain(x, k):
+            if not self._compiled:
+                return rk4_step_numpy(x, self.dt_s, self._y, e_mag, p_mech, m, d, k)
+            out = np.empty_like(x)
+            rk4_swing_rows(
+                np.ascontiguousarray(x), self._h, k, self._y_re, self._y_im, self._rows, e_mag, p_mech, m, d, out
+            )
+            return out
+
+        return self._steps(n_steps, advance, plain)

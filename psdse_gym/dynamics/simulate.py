@@ -49,11 +49,12 @@ def angle_from_coi(delta_rad: NDArray, m: NDArray) -> NDArray[np.float64]:
 
 
 def out_of_step(x: NDArray, angle_index: NDArray[np.int64], m: NDArray) -> NDArray[np.bool_]:
-    """``(B,)`` which rows of states ``x (B, N)`` are lost: a non-finite state, or some rotor angle
-    (``x[:, angle_index]``) more than `MAX_ANGLE_FROM_COI_RAD` from the centre of inertia (weights
-    ``m``). The engines' test of an episode that lost synchronism, after each report."""
-    spread = np.abs(angle_from_coi(x[:, angle_index], m))
-    return ~np.all(np.isfinite(x), axis=1) | ~(spread.max(axis=1) <= MAX_ANGLE_FROM_COI_RAD)
+    """``(...)`` which states ``x (..., N)`` are lost: a non-finite state, or some rotor angle
+    (``x[..., angle_index]``) more than `MAX_ANGLE_FROM_COI_RAD` from the centre of inertia (weights
+    ``m``, broadcasting against the angles). The engines' test of an episode that lost synchronism
+    at some report."""
+    spread = np.abs(angle_from_coi(x[..., angle_index], m))
+    return ~np.all(np.isfinite(x), axis=-1) | ~(spread.max(axis=-1) <= MAX_ANGLE_FROM_COI_RAD)
 
 
 @dataclass(frozen=True, eq=False)

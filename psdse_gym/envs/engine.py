@@ -54,6 +54,9 @@ logger = logging.getLogger(__name__)
 
 #: Redraws allowed per slot before a reset gives up on finding a stable episode.
 MAX_DRAWS = 200
+#: Reports between the tests of a batch of redrawable draws for an early stop (all of them lost):
+#: a test per report costs more than the sub-steps it might save.
+LOST_CHECK_REPORTS = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,16 +185,22 @@ class EpisodeEngine(ReportEngine):
         x = np.full((len(draws), self.n_reports + 1, 2 * self.n_machines), np.nan)
         x[:, 0] = integrator.x
         delta = angle_slice(self.n_machines)
+        m = system.m_inertia[:, None, :]
         can_stop = redrawable is not None and bool(np.all(redrawable))
-        lost = out_of_step(integrator.x, delta, system.m_inertia)
+        lost = np.zeros(len(draws), dtype=bool)
+        checked = recorded = 0  # reports whose states were tested, and were recorded
         # A draw that blows up overflows on its way to inf/NaN: it is rejected below, not warned about.
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(self.n_reports):
                 integrator.step(self.config.substeps_per_report, p_mech_pu=system.p_mech_pu + noise[:, k])
                 x[:, k + 1] = integrator.x
-                lost |= out_of_step(integrator.x, delta, system.m_inertia)
-                if can_stop and lost.all():
-                    break
+                recorded = k + 1
+                if can_stop and recorded % LOST_CHECK_REPORTS == 0:
+                    lost |= out_of_step(x[:, checked : recorded + 1], delta, m).any(axis=1)
+                    checked = recorded + 1
+                    if lost.all():
+                        break
+            lost |= out_of_step(x[:, checked : recorded + 1], delta, m).any(axis=1)
         return x, lost
 
     def reset(

@@ -52,17 +52,26 @@ def median_time_s(func: Callable[[], object], repeats: int) -> float:
     return statistics.median(samples)
 
 
-#: The fewest repeats of `trigonometry_time_s` (one call is microseconds: a median of few is noise).
-TRIGONOMETRY_MIN_REPEATS = 20
+#: Repeats of `rk4_kernel_time_s` at most (one call integrates a whole batch for seconds).
+RK4_KERNEL_MAX_REPEATS = 3
 
 
-def trigonometry_time_s(angles_rad, repeats: int) -> float:
-    """Median time of the cos and sin of ``angles_rad`` (any shape): what each derivative evaluation
-    of the swing equations spends on trigonometry, the part of an RK4 step numpy cannot batch away
-    (libm element by element, no SIMD float64 sine or cosine below AVX-512)."""
-    import numpy as np
+def rk4_kernel_time_s(system, dt_s: float, n_steps: int, steps_per_call: int, repeats: int) -> float:
+    """Median time of ``n_steps`` compiled RK4 steps of every scenario of ``system`` (a
+    `SwingSystem`, in its first stage's network), ``steps_per_call`` steps a call and nothing else:
+    the arithmetic a batched RK4 run of these scenarios cannot shed (its four n x n complex
+    products and 4 n sines and cosines a step), with no events, records or checks."""
+    from psdse_gym.dynamics import rk4_step
 
-    return median_time_s(lambda: (np.cos(angles_rad), np.sin(angles_rad)), max(repeats, TRIGONOMETRY_MIN_REPEATS))
+    y = system.y_red[:, 0]
+    params = (system.e_mag_pu, system.p_mech_pu, system.m_inertia, system.d_pu)
+
+    def run():
+        x = system.x0
+        for _ in range(n_steps // steps_per_call):
+            x = rk4_step(x, dt_s, y, *params, n_steps=steps_per_call)
+
+    return median_time_s(run, min(repeats, RK4_KERNEL_MAX_REPEATS))
 
 
 def yes(flag: bool) -> str:

@@ -7,7 +7,7 @@ import statistics
 import time
 from dataclasses import dataclass
 
-from benchmarks.common import BenchArgs, Table, median_time_s, trigonometry_time_s
+from benchmarks.common import BenchArgs, Table, median_time_s, rk4_kernel_time_s
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ def bench_env(args: BenchArgs) -> Table:
     import numpy as np
 
     import psdse_gym  # noqa: F401  (registers the ids)
-    from psdse_gym.dynamics import RK4Integrator, prepare_scenario
+    from psdse_gym.dynamics import RK4Integrator, prepare_scenario, stack_systems
     from psdse_gym.cases import scale_loading
     from psdse_gym.grid import solve_power_flow
 
@@ -102,11 +102,12 @@ def bench_env(args: BenchArgs) -> Table:
     v_engine = venv.unwrapped.engine
     draw_rng = np.random.default_rng(_ENV_SEED)
     draw_s = median_time_s(lambda: v_engine._draw_one(draw_rng, None, None), _ENV_DRAWS_TIMED)
-    # And what the batched truth simulation cannot shed: the cos and sin of every angle at each of
-    # RK4's four evaluations per sub-step (libm, element by element), per episode.
-    angles = v_engine.x_true[:, 0, : engine.n_machines].copy()
-    trig_s = trigonometry_time_s(angles, args.repeats)
-    truth_trig_s = 4 * n_steps * engine.config.substeps_per_report * trig_s / n
+    # And what the batched truth simulation cannot shed: the compiled RK4 steps of the episodes'
+    # truth alone (no events, records or checks; the arithmetic is that of any n scenarios of
+    # this system, here the last scalar one's n times), per episode.
+    substeps = engine.config.substeps_per_report
+    batch = stack_systems([system] * n)
+    truth_rk4_s = rk4_kernel_time_s(batch, engine.config.dt_s, n_steps * substeps, substeps, args.repeats) / n
     venv.close()
 
     # SyncVectorEnv over scalar envs: time a subset; a Python loop over sub-envs scales linearly.
@@ -118,8 +119,8 @@ def bench_env(args: BenchArgs) -> Table:
     s_step_rate = n * n_steps / (s_steps_s * scale)
     s_full_rate = n * n_steps / ((s_reset_s + s_steps_s) * scale)
 
-    # Whole episodes of the SyncVectorEnv against the draw and the truth's trigonometry alone.
-    draw_floor_ratio = (s_reset_s + s_steps_s) * scale / (n * (draw_s + truth_trig_s))
+    # Whole episodes of the SyncVectorEnv against the draw and the truth's RK4 steps alone.
+    draw_floor_ratio = (s_reset_s + s_steps_s) * scale / (n * (draw_s + truth_rk4_s))
     table = Table(
         title=f"env: {_ENV_ID}, {n_steps} reports per episode ({engine.config.substeps_per_report} RK4 sub-steps each)",
         columns=["quantity", "value", "target", "met"],
@@ -148,9 +149,9 @@ def bench_env(args: BenchArgs) -> Table:
             "yes" if v_full_rate / s_full_rate >= _ENV_TARGET_VS_SYNC else "NO",
         ],
         [
-            "floor: one episode's draw and its truth's cos and sin",
+            "floor: one episode's draw and its truth's compiled RK4 steps",
             f"{1e3 * draw_s:.1f} ms (sampler, power flow, reductions; median of {_ENV_DRAWS_TIMED}) + "
-            f"{1e3 * truth_trig_s:.1f} ms; incl. reset at most {draw_floor_ratio:.1f}x",
+            f"{1e3 * truth_rk4_s:.1f} ms; incl. reset at most {draw_floor_ratio:.1f}x",
         ],
         ["raw RK4Integrator, one episode's sub-steps", f"{1e3 * raw_s:.1f} ms"],
         ["scalar episode (reset + steps)", f"{1e3 * episode_s:.1f} ms"],
@@ -173,8 +174,8 @@ def bench_env(args: BenchArgs) -> Table:
             f"({v_reset_s:.2f} s of {v_reset_s + v_steps_s:.2f} s for {n} episodes), batched RK4 whose per-scenario "
             "cost is the simulator's (see the sim section); the scalar envs pay that RK4 work at batch 1 plus "
             f"overhead. Each episode's own draw ({1e3 * draw_s:.1f} ms: a power flow and sparse Kron reductions per "
-            f"stage, done alike in both) and its truth's cos and sin ({1e3 * truth_trig_s:.1f} ms) cap the ratio at "
-            f"{draw_floor_ratio:.1f}x"
+            f"stage, done alike in both) and its truth's compiled RK4 steps ({1e3 * truth_rk4_s:.1f} ms) cap the "
+            f"ratio at {draw_floor_ratio:.1f}x"
         )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from benchmarks.common import BenchArgs, Table, trigonometry_time_s, yes
+from benchmarks.common import BenchArgs, Table, rk4_kernel_time_s, yes
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ def _andes_rows(
     trip: dict, t_end_s: float, dt_s: float, ours_each_s: float, floor_each_s: float, notes: list[str]
 ) -> list[list[str]]:
     """ANDES's time-domain simulation of the first scenario against ours per scenario (setup included),
-    and against our floor per scenario (the setup and the RK4's cos and sin alone).
+    and against our floor per scenario (the setup and the compiled RK4 steps alone).
 
     ANDES runs in a subprocess (it is GPL: never imported here) on the 39-bus system's PSS/E data
     (``ieee39_detailed``: round-rotor machines, exciters, governors; our rows integrate the classical
@@ -113,7 +113,7 @@ def _andes_rows(
         ])
         if target is not None:
             rows.append([
-                "floor: our setup (Kron reductions) and the RK4's cos and sin alone",
+                "floor: our setup (Kron reductions) and the compiled RK4 steps alone",
                 f"{1e3 * floor_each_s:.2f} ms per scenario; ANDES TDS / ours at most "
                 f"{andes['tds_s'] / floor_each_s:.0f}x",
             ])
@@ -153,7 +153,7 @@ def bench_simulator(args: BenchArgs) -> Table:
     def max_error(traj, ref):
         return max(np.abs(traj.delta_rad - ref.delta_rad).max(), np.abs(traj.omega_rad_s - ref.omega_rad_s).max())
 
-    run(first(2))  # warm-up
+    run(system)  # warm-up: compiled code loaded, the batch's memory touched once
     start = time.perf_counter()
     batched = run(system)
     batched_s = time.perf_counter() - start
@@ -188,12 +188,11 @@ def bench_simulator(args: BenchArgs) -> Table:
     vs_ivp = ivp_each_s * n / batched_s
     vs_unbatched = unbatched_each_s * n / batched_s
     steps = int(round(sizes.t_end_s / dt_s))
-    # The floor of a batched RK4 step in numpy: the cos and sin of every angle at each of its four
-    # derivative evaluations (libm, element by element), with everything else free.
-    angles = system.x0[:, : system.n_machines].copy()
-    trig_s = trigonometry_time_s(angles, args.repeats)
-    floor_s = 4 * steps * trig_s
+    # The floor of the batched run: the compiled RK4 steps alone, with no events, records or checks.
+    floor_s = rk4_kernel_time_s(system, dt_s, steps, record_every, args.repeats)
     vs_ivp_floor = ivp_each_s * n / floor_s
+    # The products' arithmetic in that floor (8 n^2 flops per n x n complex product, four a step).
+    product_gflops = 4 * 8 * system.n_machines**2 * steps * n / floor_s / 1e9
     system_mib = sum(getattr(system, f).nbytes for f in system.__dataclass_fields__) / 2**20
     table = Table(
         title=(
@@ -221,9 +220,9 @@ def bench_simulator(args: BenchArgs) -> Table:
             f">= {_SIM_TARGET_VS_SOLVE_IVP:g}x", yes(vs_ivp >= _SIM_TARGET_VS_SOLVE_IVP),
         ],
         [
-            "floor: the RK4's cos and sin alone",
-            f"{floor_s:.2f} s ({1e6 * trig_s:.0f} us per evaluation of {angles.size} angles); "
-            f"batched RK4 / solve_ivp at most {vs_ivp_floor:.1f}x",
+            "floor: the compiled RK4 steps alone (no events, records, checks)",
+            f"{floor_s:.2f} s ({1e6 * floor_s / steps:.0f} us a step; its n x n complex products at "
+            f"{product_gflops:.1f} GFLOP/s); batched RK4 / solve_ivp at most {vs_ivp_floor:.1f}x",
         ],
         ["unbatched RK4 loop", unbatched_loop],
         [
@@ -243,14 +242,14 @@ def bench_simulator(args: BenchArgs) -> Table:
         )
     if vs_ivp < _SIM_TARGET_VS_SOLVE_IVP:
         reach = (
-            "below the target even so: no numpy formulation of fixed RK4 steps at this accuracy reaches it"
+            "below the target even so: fixed RK4 steps at this accuracy do not reach it on this machine"
             if vs_ivp_floor < _SIM_TARGET_VS_SOLVE_IVP else "above the target: the rest of the step is what misses it"
         )
         table.notes.append(
             f"batched RK4 / solve_ivp misses {_SIM_TARGET_VS_SOLVE_IVP:g}x: {steps} fixed steps of "
             f"{1e6 * batched_s / steps / n:.2f} us per scenario against DOP853's adaptive steps at the matched "
-            f"tolerance. The cos and sin of the angles alone (libm element by element: numpy has no SIMD float64 "
-            f"trigonometry below AVX-512) would allow {vs_ivp_floor:.1f}x with the rest of the step free, {reach}; "
+            f"tolerance. The compiled steps alone (SIMD over scenarios, polynomial cos and sin) would allow "
+            f"{vs_ivp_floor:.1f}x with events, records and checks free, {reach}; "
             "a larger step misses the truth's accuracy target (tests/dynamics/test_simulate.py)"
         )
     if args.quick:

@@ -1,0 +1,174 @@
+"""Compiled RK4 steps of the swing equations (`psdse_gym.dynamics.swing`), for the hot paths.
+
+The truth's simulator, the envs and the classical estimator model advance the swing equations
+millions of times per run; in numpy each RK4 evaluation is a dozen array calls, and on this
+kind of machine the cos and sin of every angle cost more than the rest (numpy's float64 sine
+and cosine are scalar libm calls). This module takes whole RK4 steps in one numba kernel:
+
+- rows are processed in blocks of `BLOCK_ROWS` with the row index innermost, so every loop
+  runs over contiguous lanes of independent scenarios and compiles to SIMD code; the
+  arithmetic of a row does not depend on its block or its neighbours (no reassociation, no
+  fused multiply-add), so a batch of one gives the numbers of the same row in a batch of a
+  thousand, bit for bit;
+- the cos and sin of each angle come from one polynomial kernel (`sincos`: fdlibm's
+  range reduction and minimax polynomials, within 2^-53 of libm's), which vectorizes where
+  libm's calls do not;
+- ``n_steps`` steps run inside the kernel, so a report's sub-steps cost one Python call.
+
+The equations are those of `psdse_gym.dynamics.swing.swing_rhs` and the step that of
+`psdse_gym.dynamics.event_grid.rk4`, written out once more for the compiler, in the same
+order of operations; ``tests/dynamics/test_swing_kernel.py`` holds the two equal to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Rows a kernel block holds: a multiple of the SIMD width (8 doubles with AVX-512), small
+#: enough that a block's reduced networks stay in the first-level cache.
+BLOCK_ROWS = 32
+
+# fdlibm's pi/2 in three parts for Cody-Waite range reduction (e_rem_pio2.c), exact for
+# |x| < 2^20 pi/2; beyond it `sincos` falls back to libm.
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1 = 1.57079632673412561417e00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+#: Largest angle (rad) `sincos_reduced` reduces exactly.
+REDUCTION_LIMIT_RAD = 1.6e6
+# fdlibm's minimax polynomials of sin and cos on [-pi/4, pi/4] (k_sin.c, k_cos.c).
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@numba.njit(inline="always", cache=True)
+def sincos_reduced(x: float) -> tuple[float, float]:
+    """``(sin x, cos x)`` for ``|x| < 1.6e6`` (`REDUCTION_LIMIT_RAD`), branch-free so that a loop of
+    it compiles to SIMD code; `sincos` is the whole-range version.
+
+    Reduces ``x = q pi/2 + r`` with ``|r| <= pi/4`` (pi/2 in three parts), evaluates fdlibm's
+    polynomials for sin r and cos r, and picks and signs them by the quadrant ``q mod 4``.
+    Within 2^-53 of libm's values (one ulp of the result on ``[-pi, pi]``; the reduction's
+    error grows with ``|x|``).
+    """
+    q = np.rint(x * _INV_PIO2)
+    r = ((x - q * _PIO2_1) - q * _PIO2_2) - q * _PIO2_3
+    z = r * r
+    sin_r = r + z * r * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    tail = z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    half_z = 0.5 * z
+    w = 1.0 - half_z
+    cos_r = w + (((1.0 - w) - half_z) + tail)
+    # The quadrant q mod 4 in floating point (exact for |q| < 2^52), which keeps the loop in
+    # SIMD registers and is defined for any q.
+    quadrant = q - 4.0 * np.floor(0.25 * q)
+    odd = quadrant == 1.0 or quadrant == 3.0
+    sin_x = cos_r if odd else sin_r
+    cos_x = sin_r if odd else cos_r
+    sin_x = -sin_x if quadrant >= 2.0 else sin_x
+    cos_x = -cos_x if (quadrant == 1.0 or quadrant == 2.0) else cos_x
+    return sin_x, cos_x
+
+
+@numba.njit(inline="always", cache=True)
+def sincos(x: float) -> tuple[float, float]:
+    """``(sin x, cos x)`` of any float64: `sincos_reduced` where it holds, libm's beyond it
+    (and for non-finite angles)."""
+    if abs(x) < REDUCTION_LIMIT_RAD:
+        return sincos_reduced(x)
+    return math.sin(x), math.cos(x)
+
+
+@numba.njit(cache=True)
+def _swing_rhs_block(z, k, w, y_re, y_im, e_mag, p_mech, m_inertia, d, e_re, e_im, i_re, i_im):
+    """``k = swing_rhs(z)`` for the ``w`` rows of a block; arrays are row-innermost ``(..., BLOCK_ROWS)``."""
+    n = e_mag.shape[0]
+    for j in range(n):
+        for b in range(w):
+            sin_d, cos_d = sincos_reduced(z[j, b])
+            # E' = |E'| exp(j delta), as numpy forms it from a real magnitude.
+            e_re[j, b] = e_mag[j, b] * cos_d
+            e_im[j, b] = e_mag[j, b] * sin_d
+        for b in range(w):  # the rare angle beyond the reduction's range, or not finite
+            if not abs(z[j, b]) < REDUCTION_LIMIT_RAD:
+                e_re[j, b] = e_mag[j, b] * math.cos(z[j, b])
+                e_im[j, b] = e_mag[j, b] * math.sin(z[j, b])
+    for i in range(n):
+        for b in range(w):
+            i_re[b] = 0.0
+            i_im[b] = 0.0
+        for j in range(n):  # I = Y_red E'
+            for b in range(w):
+                i_re[b] += y_re[i, j, b] * e_re[j, b] - y_im[i, j, b] * e_im[j, b]
+                i_im[b] += y_re[i, j, b] * e_im[j, b] + y_im[i, j, b] * e_re[j, b]
+        for b in range(w):
+            p_e = e_re[i, b] * i_re[b] + e_im[i, b] * i_im[b]  # Re(E' conj(I))
+            omega = z[n + i, b]
+            k[i, b] = omega
+            k[n + i, b] = (p_mech[i, b] - p_e - d[i, b] * omega) / m_inertia[i, b]
+
+
+@numba.njit(cache=True)
+def rk4_swing_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out):
+    """``n_steps`` RK4 steps of the swing equations for every row, written into ``out``.
+
+    Parameters
+    ----------
+    x, out
+        States ``(R, 2n)``: angles (rad), speed deviations (rad/s); ``out`` may be ``x``.
+    h
+        Step per row ``(R,)``, s.
+    n_steps
+        Steps to take.
+    y_re, y_im
+        Real and imaginary parts of the reduced admittances ``(E, n, n)``, pu.
+    episode
+        Which of the E networks each row uses ``(R,)`` (sigma points of one episode share one).
+    e_mag, p_mech, m_inertia, d
+        |E'| (pu), P_m (pu), M = 2H/omega_s (pu s^2/rad), D (pu per rad/s), each ``(R, n)``.
+    """
+    n_rows, n_states = x.shape
+    n = n_states // 2
+    bw = BLOCK_ROWS
+    x0 = np.empty((n_states, bw))
+    z = np.empty((n_states, bw))
+    k = np.empty((4, n_states, bw))
+    yb_re = np.empty((n, n, bw))
+    yb_im = np.empty((n, n, bw))
+    eb, pb, mb, db = np.empty((n, bw)), np.empty((n, bw)), np.empty((n, bw)), np.empty((n, bw))
+    e_re, e_im = np.empty((n, bw)), np.empty((n, bw))
+    i_re, i_im = np.empty(bw), np.empty(bw)
+    hb = np.empty(bw)
+    for start in range(0, n_rows, bw):
+        w = min(bw, n_rows - start)
+        for b in range(w):  # gather the block, row index innermost
+            r = start + b
+            hb[b] = h[r]
+            for q in range(n_states):
+                x0[q, b] = x[r, q]
+            for i in range(n):
+                eb[i, b], pb[i, b], mb[i, b], db[i, b] = e_mag[r, i], p_mech[r, i], m_inertia[r, i], d[r, i]
+                for j in range(n):
+                    yb_re[i, j, b] = y_re[episode[r], i, j]
+                    yb_im[i, j, b] = y_im[episode[r], i, j]
+        for _ in range(n_steps):
+            # The stages of `event_grid.rk4`: x + (h/2) k1, x + (h/2) k2, x + h k3.
+            _swing_rhs_block(x0, k[0], w, yb_re, yb_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
+            for stage in range(1, 4):
+                for q in range(n_states):
+                    for b in range(w):
+                        c = hb[b] if stage == 3 else 0.5 * hb[b]
+                        z[q, b] = x0[q, b] + c * k[stage - 1, q, b]
+                _swing_rhs_block(z, k[stage], w, yb_re, yb_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
+            for q in range(n_states):
+                for b in range(w):
+                    slope = k[0, q, b] + 2.0 * k[1, q, b] + 2.0 * k[2, q, b] + k[3, q, b]
+                    x0[q, b] = x0[q, b] + (hb[b] / 6.0) * slope
+        for b in range(w):
+            for q in range(n_states):
+                out[start + b, q] = x0[q, b]
