@@ -177,6 +177,12 @@ def bench_env(args: BenchArgs) -> Table:
             f"stage, done alike in both) and its truth's compiled RK4 steps ({1e3 * truth_rk4_s:.1f} ms) cap the "
             f"ratio at {draw_floor_ratio:.1f}x"
         )
+    if overhead >= _ENV_TARGET_OVERHEAD:
+        table.notes.append(
+            f"overhead misses {100 * _ENV_TARGET_OVERHEAD:.0f} %: the episode's draw ({1e3 * draw_s:.1f} ms) alone is "
+            f"{100 * draw_s / raw_s:.0f} % of the raw RK4 ({1e3 * raw_s:.1f} ms); the rest is the reset's measurement "
+            "synthesis and model arrays and the steps' Python, none of which the RK4 kernel can shed"
+        )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")
     return table

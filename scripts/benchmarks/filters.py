@@ -30,6 +30,14 @@ _FILTERS_ENV_ID = "psdse_gym/NewEngland39-v1"
 _FILTERS_SEED = 2000
 #: Native / filterpy rate targets, per filter and batch size (the full run's sizes).
 _FILTERS_TARGETS = {("UKF", 1): 20.0, ("UKF", 64): 50.0, ("EKF", 1): 5.0, ("EKF", 64): 50.0}
+#: What the transition's time is, per filter and batch of one or more (the miss notes).
+_TRANSITION_COST = {
+    ("UKF", True): "the compiled RK4 sub-steps, which filterpy calls once per sigma point and the native filter "
+    "once for all of them",
+    ("UKF", False): "the compiled RK4 sub-steps of every sigma point of every episode: arithmetic, not overhead",
+    ("EKF", True): "the numpy RK4 Jacobian through the sub-steps: Python and small-array call overhead",
+    ("EKF", False): "the numpy RK4 Jacobian: small n x n products per episode and sub-step",
+}
 #: Size of the square matmul that measures numpy's (BLAS) peak rate.
 _MATMUL_N = 1024
 
@@ -39,7 +47,7 @@ def _ukf_step_flops(b: int, n: int, k: int, m: int) -> float:
 
     Counted: a matmul (p x q)(q x r) as 2pqr, a Cholesky of n as n^3/3, a triangular solve
     of n with r right-hand sides as n^2 r, a weighted sum of k vectors of length l as 2kl.
-    Not counted: f and h (the model's elementwise trigonometry and complex matvecs), the
+    Not counted: f and h (the model's trigonometry and complex matvecs), the
     residual wrapping and elementwise scalings.
     """
     predict = n**3 / 3 + 2 * k * n + 2 * k * n * n  # chol(P), mean, sum Wc dX dX^T
@@ -177,12 +185,10 @@ def bench_filters(args: BenchArgs) -> Table:
                 table.notes.append(
                     f"{name} batch {batch} misses {target:g}x: the model's {what} costs "
                     f"{1e3 * transition_s:.2f} ms natively for {batch} episode(s) and "
-                    f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy calls it (the same numpy code); "
-                    f"filter algebra {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per episode in "
-                    f"filterpy; with free native algebra the ratio would be at most "
-                    f"{bound:.1f}x ("
-                    + ("sequential RK4 sub-steps: Python and small-array call overhead" if batch == 1
-                       else "f's element cost: cos/sin and small BLAS calls per episode and evaluation") + ")"
+                    f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy calls it (the same SystemModel "
+                    f"code); filter algebra {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per "
+                    f"episode in filterpy; with free native algebra the ratio would be at most {bound:.1f}x "
+                    f"({_TRANSITION_COST[name, batch == 1]})"
                 )
     ukf = UKF(full_model)
     model = full_model

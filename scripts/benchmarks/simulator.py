@@ -229,6 +229,10 @@ def bench_simulator(args: BenchArgs) -> Table:
             "batched RK4 / unbatched RK4", f"{vs_unbatched:.1f}x",
             f">= {_SIM_TARGET_VS_UNBATCHED:g}x", yes(vs_unbatched >= _SIM_TARGET_VS_UNBATCHED),
         ],
+        [
+            "floor: the same compiled steps alone, batched",
+            f"batched RK4 / unbatched RK4 at most {unbatched_each_s * n / floor_s:.1f}x",
+        ],
         ["peak traced memory, batched run", f"{traced_peak / 2**20:.1f} MiB (system arrays {system_mib:.1f} MiB)"],
         ["process max RSS", f"{max_rss_mib:.0f} MiB"],
     ]
@@ -251,6 +255,12 @@ def bench_simulator(args: BenchArgs) -> Table:
             f"tolerance. The compiled steps alone (SIMD over scenarios, polynomial cos and sin) would allow "
             f"{vs_ivp_floor:.1f}x with events, records and checks free, {reach}; "
             "a larger step misses the truth's accuracy target (tests/dynamics/test_simulate.py)"
+        )
+    if vs_unbatched < _SIM_TARGET_VS_UNBATCHED:
+        table.notes.append(
+            f"batched RK4 / unbatched RK4 misses {_SIM_TARGET_VS_UNBATCHED:g}x: a scenario alone takes the same "
+            "compiled steps on one SIMD lane instead of eight, plus the integrator's per-call work; batching "
+            "buys the lanes and that work, not the arithmetic"
         )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")
