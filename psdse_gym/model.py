@@ -31,7 +31,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from psdse_gym.dynamics.integrators import rk4_power_sensitivity, rk4_step, rk4_step_jacobian
+from psdse_gym.dynamics.integrators import rk4_power_sensitivity, rk4_step, rk4_steps_jacobian
 from psdse_gym.dynamics.state import angle_slice, state_error, wrap_angle
 from psdse_gym.dynamics.swing import block_transition_jacobian, swing_jacobian_blocks
 from psdse_gym.dynamics.system import SwingSystem
@@ -390,18 +390,9 @@ class SystemModel(StageSlots):
         return rk4_step(x, self.dt_s, y, e, pm, m, d, n_steps=self.substeps_per_report)
 
     def f_jacobian(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(f(x), F)`` with F = d f / d x ``(B, 2n, 2n)`` exact through the RK4 sub-steps.
-
-        The state is `f`'s own (the compiled step); F differentiates numpy's RK4 stages, which
-        pass the same states to round-off.
-        """
+        """``(f(x), F)`` with F = d f / d x ``(B, 2n, 2n)`` exact through the RK4 sub-steps."""
         y, (e, pm, m, d), _ = self._per_episode(x, stage)
-        jac = np.broadcast_to(np.eye(self.n_states), (*x.shape[:-1], self.n_states, self.n_states))
-        z = x
-        for _ in range(self.substeps_per_report):
-            z, j_step = rk4_step_jacobian(z, self.dt_s, y, e, pm, m, d)
-            jac = j_step @ jac
-        return rk4_step(x, self.dt_s, y, e, pm, m, d, n_steps=self.substeps_per_report), jac
+        return rk4_steps_jacobian(x, self.dt_s, y, e, pm, m, d, self.substeps_per_report)
 
     def f_jacobian_averaged(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(f(x), F)`` with F the transition matrix of the interval-averaged swing Jacobian.

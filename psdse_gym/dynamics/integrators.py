@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from psdse_gym.dynamics.event_grid import EventGridIntegrator, rk4
 from psdse_gym.dynamics.swing import swing_jacobian, swing_rhs
-from psdse_gym.dynamics.swing_kernel import rk4_swing_rows
+from psdse_gym.dynamics.swing_kernel import rk4_swing_jacobian_rows, rk4_swing_rows
 from psdse_gym.dynamics.system import SwingSystem
 
 #: Largest system (machines) `rk4_step` integrates with the compiled kernel. Its products are
@@ -63,9 +63,42 @@ def rk4_step(
         `rk4_step_numpy`'s to round-off (the kernel's own cos, sin and sums).
     """
     x = np.asarray(x, dtype=np.float64)
-    lead, n = x.shape[:-1], x.shape[-1] // 2
-    if n > COMPILED_MAX_MACHINES:
+    if x.shape[-1] // 2 > COMPILED_MAX_MACHINES:
         return rk4_step_numpy(x, h, y_red, e_mag, p_mech, m, d, n_steps)
+    args = _kernel_rows(x, h, y_red, e_mag, p_mech, m, d)
+    out = np.empty_like(args[0])
+    rk4_swing_rows(args[0], args[1], int(n_steps), *args[2:], out)
+    return out.reshape(x.shape)
+
+
+def rk4_steps_jacobian(
+    x: NDArray, h: float, y_red: NDArray, e_mag: NDArray, p_mech: NDArray, m: NDArray, d: NDArray, n_steps: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`rk4_step` over ``n_steps`` steps and the exact Jacobian of that map, ``(B, 2n)`` and ``(B, 2n, 2n)``.
+
+    Arguments as `rk4_step` (``x (B, 2n)``). Up to `COMPILED_MAX_MACHINES` machines the
+    compiled kernel carries the tangent through every RK4 stage (its state is `rk4_step`'s, bit
+    for bit); larger systems chain `rk4_step_jacobian`'s steps in numpy.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n_states = x.shape[-1]
+    if n_states // 2 > COMPILED_MAX_MACHINES:
+        jac = np.broadcast_to(np.eye(n_states), (*x.shape[:-1], n_states, n_states))
+        for _ in range(n_steps):
+            x, j_step = rk4_step_jacobian(x, h, y_red, e_mag, p_mech, m, d)
+            jac = j_step @ jac
+        return x, jac
+    args = _kernel_rows(x, h, y_red, e_mag, p_mech, m, d)
+    out = np.empty_like(args[0])
+    out_jac = np.empty((out.shape[0], n_states, n_states))
+    rk4_swing_jacobian_rows(args[0], args[1], int(n_steps), *args[2:], out, out_jac)
+    return out.reshape(x.shape), out_jac.reshape((*x.shape, n_states))
+
+
+def _kernel_rows(x, h, y_red, e_mag, p_mech, m, d) -> tuple:
+    """The kernel's arguments for `rk4_step`'s: rows ``(R, 2n)``, steps ``(R,)``, the networks'
+    real and imaginary parts ``(E, n, n)``, each row's network ``(R,)`` and parameters ``(R, n)``."""
+    lead, n = x.shape[:-1], x.shape[-1] // 2
     n_rows = int(np.prod(lead, dtype=np.int64))
     networks = np.asarray(y_red).reshape(-1, n, n)
     episode = np.broadcast_to(np.arange(networks.shape[0]).reshape(np.shape(y_red)[:-2]), lead).reshape(n_rows)
@@ -74,13 +107,11 @@ def rk4_step(
         return np.ascontiguousarray(np.broadcast_to(a, (*lead, n)), dtype=np.float64).reshape(n_rows, n)
 
     h_rows = np.ascontiguousarray(np.broadcast_to(np.asarray(h, dtype=np.float64), (*lead, 1))).reshape(n_rows)
-    out = np.empty((n_rows, 2 * n))
-    rk4_swing_rows(
-        np.ascontiguousarray(x).reshape(n_rows, 2 * n), h_rows, int(n_steps),
+    return (
+        np.ascontiguousarray(x).reshape(n_rows, 2 * n), h_rows,
         np.ascontiguousarray(networks.real), np.ascontiguousarray(networks.imag), np.ascontiguousarray(episode),
-        rows(e_mag), rows(p_mech), rows(m), rows(d), out,
+        rows(e_mag), rows(p_mech), rows(m), rows(d),
     )
-    return out.reshape(x.shape)
 
 
 def rk4_step_numpy(

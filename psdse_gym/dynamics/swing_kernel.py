@@ -114,6 +114,123 @@ def _swing_rhs_block(z, k, w, y_re, y_im, e_mag, p_mech, m_inertia, d, e_re, e_i
 
 
 @numba.njit(cache=True)
+def _angle_jacobian_block(w, y_re, y_im, e_re, e_im, m_inertia, jd, row_sum):
+    """``jd = -M^-1 dP_e/d delta (n, n, BLOCK_ROWS)`` at the E' of the last `_swing_rhs_block` call.
+
+    With ``a_ij = Im(E'_i conj(Y_ij E'_j))``: ``dP_e,i/d delta_j = a_ij - [i = j] sum_k a_ik``
+    (`psdse_gym.dynamics.swing.electrical_power_jacobian`).
+    """
+    n = e_re.shape[0]
+    for i in range(n):
+        for b in range(w):
+            row_sum[b] = 0.0
+        for j in range(n):
+            for b in range(w):
+                u = y_re[i, j, b] * e_re[j, b] - y_im[i, j, b] * e_im[j, b]  # Y_ij E'_j
+                v = y_re[i, j, b] * e_im[j, b] + y_im[i, j, b] * e_re[j, b]
+                a = e_im[i, b] * u - e_re[i, b] * v
+                row_sum[b] += a
+                jd[i, j, b] = -a / m_inertia[i, b]
+        for b in range(w):
+            jd[i, i, b] += row_sum[b] / m_inertia[i, b]
+
+
+@numba.njit(cache=True)
+def _tangent_stage(w, jd, c, zt, kt):
+    """``kt = A zt`` for the swing Jacobian ``A = [[0, I], [jd, diag(c)]]`` and a tangent
+    ``zt (2n, 2n, BLOCK_ROWS)``: ``2 n^3`` products a row instead of the dense ``8 n^3``."""
+    n = c.shape[0]
+    for q in range(2 * n):
+        for i in range(n):
+            for b in range(w):
+                kt[i, q, b] = zt[n + i, q, b]
+        for i in range(n):
+            for b in range(w):
+                kt[n + i, q, b] = c[i, b] * zt[n + i, q, b]
+            for j in range(n):
+                for b in range(w):
+                    kt[n + i, q, b] += jd[i, j, b] * zt[j, q, b]
+
+
+@numba.njit(cache=True)
+def _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, out_jac, tangent):
+    """`rk4_swing_rows`, and with ``tangent`` the tangent ``d x_end / d x`` into ``out_jac``."""
+    n_rows, n_states = x.shape
+    n = n_states // 2
+    bw = BLOCK_ROWS
+    x0 = np.empty((n_states, bw))
+    z = np.empty((n_states, bw))
+    k = np.empty((4, n_states, bw))
+    yb_re = np.empty((n, n, bw))
+    yb_im = np.empty((n, n, bw))
+    eb, pb, mb, db = np.empty((n, bw)), np.empty((n, bw)), np.empty((n, bw)), np.empty((n, bw))
+    e_re, e_im = np.empty((n, bw)), np.empty((n, bw))
+    i_re, i_im = np.empty(bw), np.empty(bw)
+    hb = np.empty(bw)
+    nt = n_states if tangent else 0  # the tangent's arrays, empty without one
+    big_x, zt = np.empty((nt, nt, bw)), np.empty((nt, nt, bw))
+    kt = np.empty((4, nt, nt, bw))
+    jd, cb = np.empty((nt // 2, nt // 2, bw)), np.empty((nt // 2, bw))
+    for start in range(0, n_rows, bw):
+        w = min(bw, n_rows - start)
+        for b in range(w):  # gather the block, row index innermost
+            r = start + b
+            hb[b] = h[r]
+            for q in range(n_states):
+                x0[q, b] = x[r, q]
+            for i in range(n):
+                eb[i, b], pb[i, b], mb[i, b], db[i, b] = e_mag[r, i], p_mech[r, i], m_inertia[r, i], d[r, i]
+                for j in range(n):
+                    yb_re[i, j, b] = y_re[episode[r], i, j]
+                    yb_im[i, j, b] = y_im[episode[r], i, j]
+        if tangent:
+            for i in range(n):
+                for b in range(w):
+                    cb[i, b] = -db[i, b] / mb[i, b]  # c = -D / M
+            for q in range(n_states):
+                for p in range(n_states):
+                    for b in range(w):
+                        big_x[q, p, b] = 1.0 if q == p else 0.0
+        for _ in range(n_steps):
+            # The stages of `event_grid.rk4`: x + (h/2) k1, x + (h/2) k2, x + h k3; the tangent
+            # X follows the same stages (K_s = A(x_s) (X + c K_{s-1}), the variational equation).
+            for stage in range(4):
+                if stage > 0:
+                    for q in range(n_states):
+                        for b in range(w):
+                            c = hb[b] if stage == 3 else 0.5 * hb[b]
+                            z[q, b] = x0[q, b] + c * k[stage - 1, q, b]
+                at = x0 if stage == 0 else z
+                _swing_rhs_block(at, k[stage], w, yb_re, yb_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
+                if tangent:
+                    _angle_jacobian_block(w, yb_re, yb_im, e_re, e_im, mb, jd, i_re)
+                    if stage == 0:
+                        zt[:, :, :w] = big_x[:, :, :w]
+                    else:
+                        for q in range(n_states):
+                            for p in range(n_states):
+                                for b in range(w):
+                                    c = hb[b] if stage == 3 else 0.5 * hb[b]
+                                    zt[q, p, b] = big_x[q, p, b] + c * kt[stage - 1, q, p, b]
+                    _tangent_stage(w, jd, cb, zt, kt[stage])
+            for q in range(n_states):
+                for b in range(w):
+                    slope = k[0, q, b] + 2.0 * k[1, q, b] + 2.0 * k[2, q, b] + k[3, q, b]
+                    x0[q, b] = x0[q, b] + (hb[b] / 6.0) * slope
+            if tangent:
+                for q in range(n_states):
+                    for p in range(n_states):
+                        for b in range(w):
+                            slope = kt[0, q, p, b] + 2.0 * kt[1, q, p, b] + 2.0 * kt[2, q, p, b] + kt[3, q, p, b]
+                            big_x[q, p, b] = big_x[q, p, b] + (hb[b] / 6.0) * slope
+        for b in range(w):
+            for q in range(n_states):
+                out[start + b, q] = x0[q, b]
+                for p in range(nt):
+                    out_jac[start + b, q, p] = big_x[q, p, b]
+
+
+@numba.njit(cache=True)
 def rk4_swing_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out):
     """``n_steps`` RK4 steps of the swing equations for every row, written into ``out``.
 
@@ -132,43 +249,14 @@ def rk4_swing_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia,
     e_mag, p_mech, m_inertia, d
         |E'| (pu), P_m (pu), M = 2H/omega_s (pu s^2/rad), D (pu per rad/s), each ``(R, n)``.
     """
-    n_rows, n_states = x.shape
-    n = n_states // 2
-    bw = BLOCK_ROWS
-    x0 = np.empty((n_states, bw))
-    z = np.empty((n_states, bw))
-    k = np.empty((4, n_states, bw))
-    yb_re = np.empty((n, n, bw))
-    yb_im = np.empty((n, n, bw))
-    eb, pb, mb, db = np.empty((n, bw)), np.empty((n, bw)), np.empty((n, bw)), np.empty((n, bw))
-    e_re, e_im = np.empty((n, bw)), np.empty((n, bw))
-    i_re, i_im = np.empty(bw), np.empty(bw)
-    hb = np.empty(bw)
-    for start in range(0, n_rows, bw):
-        w = min(bw, n_rows - start)
-        for b in range(w):  # gather the block, row index innermost
-            r = start + b
-            hb[b] = h[r]
-            for q in range(n_states):
-                x0[q, b] = x[r, q]
-            for i in range(n):
-                eb[i, b], pb[i, b], mb[i, b], db[i, b] = e_mag[r, i], p_mech[r, i], m_inertia[r, i], d[r, i]
-                for j in range(n):
-                    yb_re[i, j, b] = y_re[episode[r], i, j]
-                    yb_im[i, j, b] = y_im[episode[r], i, j]
-        for _ in range(n_steps):
-            # The stages of `event_grid.rk4`: x + (h/2) k1, x + (h/2) k2, x + h k3.
-            _swing_rhs_block(x0, k[0], w, yb_re, yb_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
-            for stage in range(1, 4):
-                for q in range(n_states):
-                    for b in range(w):
-                        c = hb[b] if stage == 3 else 0.5 * hb[b]
-                        z[q, b] = x0[q, b] + c * k[stage - 1, q, b]
-                _swing_rhs_block(z, k[stage], w, yb_re, yb_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
-            for q in range(n_states):
-                for b in range(w):
-                    slope = k[0, q, b] + 2.0 * k[1, q, b] + 2.0 * k[2, q, b] + k[3, q, b]
-                    x0[q, b] = x0[q, b] + (hb[b] / 6.0) * slope
-        for b in range(w):
-            for q in range(n_states):
-                out[start + b, q] = x0[q, b]
+    no_jac = np.empty((0, 0, 0))
+    _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, no_jac, False)
+
+
+@numba.njit(cache=True)
+def rk4_swing_jacobian_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, out_jac):
+    """`rk4_swing_rows` (the same numbers in ``out``) and the exact Jacobian of its map,
+    ``d x_end / d x (R, 2n, 2n)`` into ``out_jac``: the tangent carried through every RK4
+    stage (``K_s = A(x_s) (X + c_s h K_{s-1})``, ``A = d swing_rhs / dx``), which equals the
+    chain rule of `psdse_gym.dynamics.integrators.rk4_step_jacobian` step by step."""
+    _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, out_jac, True)

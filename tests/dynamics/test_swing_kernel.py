@@ -14,7 +14,12 @@ import pytest
 
 from psdse_gym.cases import load_case
 from psdse_gym.dynamics import RK4Integrator, Scenario, prepare_scenario, rk4_step, stack_systems
-from psdse_gym.dynamics.integrators import COMPILED_MAX_MACHINES, rk4_step_numpy
+from psdse_gym.dynamics.integrators import (
+    COMPILED_MAX_MACHINES,
+    rk4_step_jacobian,
+    rk4_step_numpy,
+    rk4_steps_jacobian,
+)
 from psdse_gym.dynamics.swing_kernel import BLOCK_ROWS, sincos
 from psdse_gym.grid import solve_power_flow
 
@@ -27,6 +32,9 @@ SINCOS_MAX_ULPS = 1.0
 SINCOS_ATOL = 2.0**-53
 #: One RK4 step of the kernel against numpy's (rad and rad/s): a few ulps of the state.
 STEP_ATOL = 1e-14
+#: A report's Jacobian (8 steps) of the kernel against numpy's chain rule, relative to its
+#: largest entry: round-off of the 2n x 2n products.
+JACOBIAN_RTOL = 1e-13
 #: Five seconds of a 39-bus fault at the envs' step (2 400 steps), kernel against numpy: the
 #: round-off of each step, carried along the trajectory.
 TRAJECTORY_ATOL = 1e-11
@@ -128,6 +136,47 @@ def test_a_row_does_not_depend_on_its_batch_nor_on_how_its_steps_are_grouped():
     for _ in range(8):
         one_at_a_time = rk4_step(one_at_a_time, 1 / 480, y, e, pm, m, d)
     np.testing.assert_array_equal(one_at_a_time, together)
+
+
+def _numpy_report_jacobian(x, h, y, e, pm, m, d, n_steps):
+    jac = np.broadcast_to(np.eye(x.shape[-1]), (*x.shape, x.shape[-1]))
+    for _ in range(n_steps):
+        x, j_step = rk4_step_jacobian(x, h, y, e, pm, m, d)
+        jac = j_step @ jac
+    return x, jac
+
+
+@pytest.mark.parametrize("batch", [1, BLOCK_ROWS + 3])
+def test_the_kernels_jacobian_is_numpys_chain_rule_and_its_state_is_rk4_steps(batch):
+    rng = np.random.default_rng(SEED + batch)
+    x, y, e, pm, m, d = _random_swing(rng, batch, n=6)
+    x_end, jac = rk4_steps_jacobian(x, 1 / 480, y, e, pm, m, d, 8)
+    x_ref, jac_ref = _numpy_report_jacobian(x, 1 / 480, y, e, pm, m, d, 8)
+    np.testing.assert_array_equal(x_end, rk4_step(x, 1 / 480, y, e, pm, m, d, n_steps=8))
+    np.testing.assert_allclose(x_end, x_ref, rtol=0, atol=8 * STEP_ATOL)
+    np.testing.assert_allclose(jac, jac_ref, rtol=0, atol=JACOBIAN_RTOL * np.abs(jac_ref).max())
+    assert np.abs(jac - np.eye(12)).max() > 1e-3  # the dynamics moved the tangent
+
+
+def test_the_kernels_jacobian_matches_central_differences_of_its_own_map():
+    rng = np.random.default_rng(SEED)
+    x, y, e, pm, m, d = _random_swing(rng, 1, n=4)
+    _, jac = rk4_steps_jacobian(x, 1 / 480, y, e, pm, m, d, 8)
+    step = 1e-6
+    for q in range(8):
+        dx = np.zeros_like(x)
+        dx[0, q] = step
+        plus = rk4_step(x + dx, 1 / 480, y, e, pm, m, d, n_steps=8)
+        minus = rk4_step(x - dx, 1 / 480, y, e, pm, m, d, n_steps=8)
+        np.testing.assert_allclose(jac[0, :, q], ((plus - minus) / (2 * step))[0], rtol=0, atol=1e-8)
+
+
+def test_a_larger_systems_jacobian_is_numpys_chain_rule():
+    rng = np.random.default_rng(SEED)
+    x, y, e, pm, m, d = _random_swing(rng, 2, n=COMPILED_MAX_MACHINES + 1)
+    got, want = rk4_steps_jacobian(x, 2e-3, y, e, pm, m, d, 2), _numpy_report_jacobian(x, 2e-3, y, e, pm, m, d, 2)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
 
 
 @pytest.fixture(scope="module")
