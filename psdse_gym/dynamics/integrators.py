@@ -14,7 +14,13 @@ from numpy.typing import NDArray
 
 from psdse_gym.dynamics.event_grid import EventGridIntegrator, rk4
 from psdse_gym.dynamics.swing import swing_jacobian, swing_rhs
-from psdse_gym.dynamics.swing_kernel import rk4_swing_jacobian_rows, rk4_swing_rows
+from psdse_gym.dynamics.swing_kernel import (
+    block_networks,
+    rk4_swing_blocked_rows,
+    rk4_swing_jacobian_rows,
+    rk4_swing_rows,
+    set_blocked_networks,
+)
 from psdse_gym.dynamics.system import SwingSystem
 
 #: Largest system (machines) `rk4_step` integrates with the compiled kernel. Its products are
@@ -212,9 +218,9 @@ class RK4Integrator(EventGridIntegrator):
         self._rows = np.arange(system.batch_size)
         self._compiled = system.n_machines <= COMPILED_MAX_MACHINES
         self._y = system.y_red[self._rows, self._stage]
-        # The networks in force, split once per stage change for the kernel.
+        # The networks in force in the kernel's layout, rewritten only where a stage changes.
         if self._compiled:
-            self._y_re, self._y_im = np.ascontiguousarray(self._y.real), np.ascontiguousarray(self._y.imag)
+            self._y_blocked = block_networks(self._y)
         self._h = np.full(system.batch_size, self.dt_s)
         self._params = tuple(
             np.ascontiguousarray(a, dtype=np.float64) for a in (system.e_mag_pu, system.m_inertia, system.d_pu)
@@ -223,7 +229,7 @@ class RK4Integrator(EventGridIntegrator):
     def _switch_stages(self, changed: NDArray[np.int64], stage: NDArray[np.int64]) -> None:
         self._y[changed] = y = self.system.y_red[changed, stage[changed]]
         if self._compiled:
-            self._y_re[changed], self._y_im[changed] = y.real, y.imag
+            set_blocked_networks(*self._y_blocked, changed, y)
 
     def step(self, n_steps: int = 1, p_mech_pu: NDArray | None = None) -> NDArray[np.float64]:
         """Advance ``n_steps`` grid steps; return the new state ``(B, 2n)``.
@@ -246,9 +252,7 @@ class RK4Integrator(EventGridIntegrator):
             if not self._compiled:
                 return rk4_step_numpy(x, self.dt_s, self._y, e_mag, p_mech, m, d, k)
             out = np.empty_like(x)
-            rk4_swing_rows(
-                np.ascontiguousarray(x), self._h, k, self._y_re, self._y_im, self._rows, e_mag, p_mech, m, d, out
-            )
+            rk4_swing_blocked_rows(np.ascontiguousarray(x), self._h, k, *self._y_blocked, e_mag, p_mech, m, d, out)
             return out
 
         return self._steps(n_steps, advance, plain)

@@ -153,8 +153,12 @@ def _tangent_stage(w, jd, c, zt, kt):
 
 
 @numba.njit(cache=True)
-def _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, out_jac, tangent):
-    """`rk4_swing_rows`, and with ``tangent`` the tangent ``d x_end / d x`` into ``out_jac``."""
+def _rk4_swing(x, h, n_steps, y_re, y_im, episode, blocked_re, blocked_im, e_mag, p_mech, m_inertia, d, out, out_jac,
+               tangent):
+    """`rk4_swing_rows`, and with ``tangent`` the tangent ``d x_end / d x`` into ``out_jac``; the
+    networks from ``y_re, y_im`` and ``episode``, or, if ``blocked_re`` has blocks, from there
+    (`block_networks`)."""
+    blocked = blocked_re.shape[0] > 0
     n_rows, n_states = x.shape
     n = n_states // 2
     bw = BLOCK_ROWS
@@ -180,9 +184,12 @@ def _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, 
                 x0[q, b] = x[r, q]
             for i in range(n):
                 eb[i, b], pb[i, b], mb[i, b], db[i, b] = e_mag[r, i], p_mech[r, i], m_inertia[r, i], d[r, i]
-                for j in range(n):
-                    yb_re[i, j, b] = y_re[episode[r], i, j]
-                    yb_im[i, j, b] = y_im[episode[r], i, j]
+                if not blocked:
+                    for j in range(n):
+                        yb_re[i, j, b] = y_re[episode[r], i, j]
+                        yb_im[i, j, b] = y_im[episode[r], i, j]
+        net_re = blocked_re[start // bw] if blocked else yb_re
+        net_im = blocked_im[start // bw] if blocked else yb_im
         if tangent:
             for i in range(n):
                 for b in range(w):
@@ -201,9 +208,9 @@ def _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, 
                             c = hb[b] if stage == 3 else 0.5 * hb[b]
                             z[q, b] = x0[q, b] + c * k[stage - 1, q, b]
                 at = x0 if stage == 0 else z
-                _swing_rhs_block(at, k[stage], w, yb_re, yb_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
+                _swing_rhs_block(at, k[stage], w, net_re, net_im, eb, pb, mb, db, e_re, e_im, i_re, i_im)
                 if tangent:
-                    _angle_jacobian_block(w, yb_re, yb_im, e_re, e_im, mb, jd, i_re)
+                    _angle_jacobian_block(w, net_re, net_im, e_re, e_im, mb, jd, i_re)
                     if stage == 0:
                         zt[:, :, :w] = big_x[:, :, :w]
                     else:
@@ -249,8 +256,19 @@ def rk4_swing_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia,
     e_mag, p_mech, m_inertia, d
         |E'| (pu), P_m (pu), M = 2H/omega_s (pu s^2/rad), D (pu per rad/s), each ``(R, n)``.
     """
-    no_jac = np.empty((0, 0, 0))
-    _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, no_jac, False)
+    no_jac, no_blocks = np.empty((0, 0, 0)), np.empty((0, 0, 0, 0))
+    _rk4_swing(x, h, n_steps, y_re, y_im, episode, no_blocks, no_blocks, e_mag, p_mech, m_inertia, d, out, no_jac,
+               False)
+
+
+@numba.njit(cache=True)
+def rk4_swing_blocked_rows(x, h, n_steps, blocked_re, blocked_im, e_mag, p_mech, m_inertia, d, out):
+    """`rk4_swing_rows` with row r's network already in lane ``r % BLOCK_ROWS`` of block
+    ``r // BLOCK_ROWS`` of ``blocked_re, blocked_im`` (`block_networks`): what an integrator
+    that keeps its networks between calls passes, so that no call gathers them."""
+    no_jac, no_networks, no_episode = np.empty((0, 0, 0)), np.empty((0, 0, 0)), np.empty(0, dtype=np.int64)
+    _rk4_swing(x, h, n_steps, no_networks, no_networks, no_episode, blocked_re, blocked_im, e_mag, p_mech, m_inertia,
+               d, out, no_jac, False)
 
 
 @numba.njit(cache=True)
@@ -259,4 +277,25 @@ def rk4_swing_jacobian_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m
     ``d x_end / d x (R, 2n, 2n)`` into ``out_jac``: the tangent carried through every RK4
     stage (``K_s = A(x_s) (X + c_s h K_{s-1})``, ``A = d swing_rhs / dx``), which equals the
     chain rule of `psdse_gym.dynamics.integrators.rk4_step_jacobian` step by step."""
-    _rk4_swing(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, out_jac, True)
+    no_blocks = np.empty((0, 0, 0, 0))
+    _rk4_swing(x, h, n_steps, y_re, y_im, episode, no_blocks, no_blocks, e_mag, p_mech, m_inertia, d, out, out_jac,
+               True)
+
+
+def block_networks(y_red: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Networks ``y_red (B, n, n)`` complex in the kernel's block layout: real and imaginary
+    parts ``(ceil(B / BLOCK_ROWS), n, n, BLOCK_ROWS)``, row r in lane ``r % BLOCK_ROWS`` of block
+    ``r // BLOCK_ROWS`` (the last block's spare lanes zero)."""
+    n_rows, n = y_red.shape[0], y_red.shape[-1]
+    n_blocks = -(-n_rows // BLOCK_ROWS)
+    blocked = np.zeros((2, n_blocks * BLOCK_ROWS, n, n))
+    blocked[0, :n_rows], blocked[1, :n_rows] = y_red.real, y_red.imag
+    blocked = np.ascontiguousarray(blocked.reshape(2, n_blocks, BLOCK_ROWS, n, n).transpose(0, 1, 3, 4, 2))
+    return blocked[0], blocked[1]
+
+
+def set_blocked_networks(blocked_re: np.ndarray, blocked_im: np.ndarray, rows: np.ndarray, y_red: np.ndarray) -> None:
+    """Write the networks ``y_red (len(rows), n, n)`` of ``rows`` into a `block_networks` layout, in place."""
+    blocks, lanes = rows // BLOCK_ROWS, rows % BLOCK_ROWS
+    blocked_re[blocks, :, :, lanes] = y_red.real
+    blocked_im[blocks, :, :, lanes] = y_red.imag

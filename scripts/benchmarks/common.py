@@ -58,18 +58,22 @@ RK4_KERNEL_MAX_REPEATS = 3
 
 def rk4_kernel_time_s(system, dt_s: float, n_steps: int, steps_per_call: int, repeats: int) -> float:
     """Median time of ``n_steps`` compiled RK4 steps of every scenario of ``system`` (a
-    `SwingSystem`, in its first stage's network), ``steps_per_call`` steps a call and nothing else:
-    the arithmetic a batched RK4 run of these scenarios cannot shed (its four n x n complex
-    products and 4 n sines and cosines a step), with no events, records or checks."""
-    from psdse_gym.dynamics import rk4_step
+    `SwingSystem`, held in its first stage: no events), ``steps_per_call`` steps a call of
+    `RK4Integrator.step` and nothing else: the arithmetic a batched RK4 run of these scenarios
+    cannot shed (its four n x n complex products and 4 n sines and cosines a step), with no
+    event steps, records or checks."""
+    import dataclasses
 
-    y = system.y_red[:, 0]
-    params = (system.e_mag_pu, system.p_mech_pu, system.m_inertia, system.d_pu)
+    import numpy as np
+
+    from psdse_gym.dynamics import RK4Integrator
+
+    no_events = dataclasses.replace(system, t_switch_s=np.full_like(system.t_switch_s, np.inf))
 
     def run():
-        x = system.x0
+        integrator = RK4Integrator(no_events, dt_s)
         for _ in range(n_steps // steps_per_call):
-            x = rk4_step(x, dt_s, y, *params, n_steps=steps_per_call)
+            integrator.step(steps_per_call)
 
     return median_time_s(run, min(repeats, RK4_KERNEL_MAX_REPEATS))
 

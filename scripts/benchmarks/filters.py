@@ -35,8 +35,9 @@ _TRANSITION_COST = {
     ("UKF", True): "the compiled RK4 sub-steps, which filterpy calls once per sigma point and the native filter "
     "once for all of them",
     ("UKF", False): "the compiled RK4 sub-steps of every sigma point of every episode: arithmetic, not overhead",
-    ("EKF", True): "the numpy RK4 Jacobian through the sub-steps: Python and small-array call overhead",
-    ("EKF", False): "the numpy RK4 Jacobian: small n x n products per episode and sub-step",
+    ("EKF", True): "the compiled RK4 Jacobian through the sub-steps, which filterpy calls alike: at batch 1 the "
+    "native filter has nothing to batch",
+    ("EKF", False): "the compiled RK4 Jacobian: the tangent's n x n products of every episode and stage",
 }
 #: Size of the square matmul that measures numpy's (BLAS) peak rate.
 _MATMUL_N = 1024
