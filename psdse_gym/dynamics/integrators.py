@@ -244,9 +244,16 @@ class RK4Integrator(EventGridIntegrator):
         def advance(x, h, rows, stage):
             if rows is None:
                 return plain(x, 1)
-            return rk4_step(
-                x, h, sys.y_red[rows, stage], sys.e_mag_pu[rows], p_mech[rows], sys.m_inertia[rows], sys.d_pu[rows]
+            y = sys.y_red[rows, stage]
+            if not self._compiled:
+                return rk4_step_numpy(x, h, y, e_mag[rows], p_mech[rows], m[rows], d[rows])
+            # The rows that stop at an event inside this step: a few, in their own networks.
+            out = np.empty_like(x)
+            rk4_swing_rows(
+                np.ascontiguousarray(x), np.ascontiguousarray(h[:, 0]), 1, np.ascontiguousarray(y.real),
+                np.ascontiguousarray(y.imag), np.arange(len(rows)), e_mag[rows], p_mech[rows], m[rows], d[rows], out,
             )
+            return out
 
         def plain(x, k):
             if not self._compiled:
