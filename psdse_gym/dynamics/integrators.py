@@ -25,8 +25,8 @@ from psdse_gym.dynamics.system import SwingSystem
 
 #: Largest system (machines) `rk4_step` integrates with the compiled kernel. Its products are
 #: written loops over SIMD lanes of scenarios; beyond a few dozen machines BLAS's n x n
-#: products (the numpy path) are faster, at batch 1 by far (measured on the reference machine:
-#: the kernel 1.4x faster at 40 machines, 0.9x at 54, 0.02x at 432).
+#: products (the numpy path) are faster, at batch 1 by far. Of the built-in cases wscc9,
+#: ieee14 and ieee39 take the kernel, ieee118 and the larger grids numpy.
 COMPILED_MAX_MACHINES = 40
 
 
