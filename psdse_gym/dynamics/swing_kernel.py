@@ -27,6 +27,23 @@ import math
 import numba
 import numpy as np
 
+# The public kernels' signatures (C-contiguous float64 arrays, read-only where they are inputs,
+# int64 rows and step count): given up front, they are compiled (or loaded from numba's cache)
+# when this module is imported, not inside the first timed step of an estimator.
+def _input(ndim: int, dtype=numba.float64):
+    return numba.types.Array(dtype, ndim, "C", readonly=True)
+
+
+_OUT = numba.float64[:, ::1]
+_ROWS_SIGNATURE = numba.void(
+    _input(2), _input(1), numba.int64, _input(3), _input(3), _input(1, numba.int64), *(_input(2),) * 4, _OUT
+)
+_BLOCKED_SIGNATURE = numba.void(_input(2), _input(1), numba.int64, _input(4), _input(4), *(_input(2),) * 4, _OUT)
+_JACOBIAN_SIGNATURE = numba.void(
+    _input(2), _input(1), numba.int64, _input(3), _input(3), _input(1, numba.int64), *(_input(2),) * 4, _OUT,
+    numba.float64[:, :, ::1],
+)
+
 #: Rows a kernel block holds: a multiple of the SIMD width (8 doubles with AVX-512), small
 #: enough that a block's reduced networks stay in the first-level cache.
 BLOCK_ROWS = 32
@@ -237,7 +254,7 @@ def _rk4_swing(x, h, n_steps, y_re, y_im, episode, blocked_re, blocked_im, e_mag
                     out_jac[start + b, q, p] = big_x[q, p, b]
 
 
-@numba.njit(cache=True)
+@numba.njit(_ROWS_SIGNATURE, cache=True)
 def rk4_swing_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out):
     """``n_steps`` RK4 steps of the swing equations for every row, written into ``out``.
 
@@ -261,7 +278,7 @@ def rk4_swing_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia,
                False)
 
 
-@numba.njit(cache=True)
+@numba.njit(_BLOCKED_SIGNATURE, cache=True)
 def rk4_swing_blocked_rows(x, h, n_steps, blocked_re, blocked_im, e_mag, p_mech, m_inertia, d, out):
     """`rk4_swing_rows` with row r's network already in lane ``r % BLOCK_ROWS`` of block
     ``r // BLOCK_ROWS`` of ``blocked_re, blocked_im`` (`block_networks`): what an integrator
@@ -271,7 +288,7 @@ def rk4_swing_blocked_rows(x, h, n_steps, blocked_re, blocked_im, e_mag, p_mech,
                d, out, no_jac, False)
 
 
-@numba.njit(cache=True)
+@numba.njit(_JACOBIAN_SIGNATURE, cache=True)
 def rk4_swing_jacobian_rows(x, h, n_steps, y_re, y_im, episode, e_mag, p_mech, m_inertia, d, out, out_jac):
     """`rk4_swing_rows` (the same numbers in ``out``) and the exact Jacobian of its map,
     ``d x_end / d x (R, 2n, 2n)`` into ``out_jac``: the tangent carried through every RK4
