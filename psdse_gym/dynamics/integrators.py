@@ -3,8 +3,9 @@ batched `RK4Integrator` that the simulator and the envs step with.
 
 The RK4 integrator advances all B scenarios of a `SwingSystem` on one time grid with exact
 stops at events (`psdse_gym.dynamics.event_grid`); the steps between events are one compiled
-call over the whole batch (`psdse_gym.dynamics.swing_kernel`). The Jacobians and sensitivities
-are numpy, on `swing_rhs` and `swing_jacobian`.
+call over the whole batch (`psdse_gym.dynamics.swing_kernel`), and so is a report's Jacobian
+(`rk4_steps_jacobian`). The one-step Jacobian and the power sensitivity are numpy, on
+`swing_rhs` and `swing_jacobian`.
 """
 
 from __future__ import annotations
@@ -215,9 +216,8 @@ class RK4Integrator(EventGridIntegrator):
 
     def __init__(self, system: SwingSystem, dt_s: float, x: NDArray | None = None, t_s: float = 0.0):
         super().__init__(system, dt_s, x, t_s)
-        self._rows = np.arange(system.batch_size)
         self._compiled = system.n_machines <= COMPILED_MAX_MACHINES
-        self._y = system.y_red[self._rows, self._stage]
+        self._y = system.y_red[np.arange(system.batch_size), self._stage]
         # The networks in force in the kernel's layout, rewritten only where a stage changes.
         if self._compiled:
             self._y_blocked = block_networks(self._y)
