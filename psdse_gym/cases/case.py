@@ -251,9 +251,12 @@ class Case:
     enforce_q_limits: bool = False
     dynamics: tuple[DyrRecord, ...] = ()
     _index: dict[int, int] = field(init=False, repr=False, compare=False)
+    _bus_order: NDArray[np.int64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_index", {int(b): i for i, b in enumerate(self.buses.bus_id)})
+        # The bus table's positions in ascending bus number, for `bus_index`'s one search.
+        object.__setattr__(self, "_bus_order", np.argsort(self.buses.bus_id, kind="stable"))
         object.__setattr__(self, "dynamics", tuple(self.dynamics))
         _validate(self)
 
@@ -279,7 +282,7 @@ class Case:
         # Fast path, one search for all (called for thousands of branch ends on big cases).
         if ids.dtype.kind in "iu" or (ids.dtype.kind == "f" and np.all(np.isfinite(ids))):
             as_int = ids.astype(np.int64)
-            order = np.argsort(self.buses.bus_id, kind="stable")
+            order = self._bus_order
             sorted_ids = self.buses.bus_id[order]
             k = np.minimum(np.searchsorted(sorted_ids, as_int), len(sorted_ids) - 1)
             if np.all((sorted_ids[k] == as_int) & (as_int == ids)):
@@ -333,9 +336,15 @@ def _validate(case: Case) -> None:
     buses, gens, branches, machines = case.buses, case.generators, case.branches, case.machines
     if len(buses) == 0:
         raise CaseError(f"case {name!r} has no buses")
-    ids, counts = np.unique(buses.bus_id, return_counts=True)
-    if np.any(counts > 1):
-        raise CaseError(f"case {name!r}: bus numbers not unique: {ids[counts > 1].tolist()}")
+    sorted_ids = buses.bus_id[case._bus_order]
+    repeated = sorted_ids[1:] == sorted_ids[:-1]
+    if np.any(repeated):
+        raise CaseError(f"case {name!r}: bus numbers not unique: {np.unique(sorted_ids[1:][repeated]).tolist()}")
+
+    def unknown(ids: NDArray[np.int64]) -> NDArray[np.bool_]:
+        at = np.minimum(np.searchsorted(sorted_ids, ids), len(sorted_ids) - 1)
+        return sorted_ids[at] != ids
+
     bad_type = ~np.isin(buses.bus_type, (PQ, PV, REF, ISOLATED))
     if np.any(bad_type):
         raise CaseError(
@@ -347,7 +356,7 @@ def _validate(case: Case) -> None:
     if np.any(buses.vm_pu <= 0):
         raise CaseError(f"case {name!r}: bus {buses.bus_id[buses.vm_pu <= 0].tolist()} has Vm <= 0")
     for label, ends in (("from", branches.from_bus), ("to", branches.to_bus)):
-        missing = ~np.isin(ends, buses.bus_id)
+        missing = unknown(ends)
         if np.any(missing):
             rows = np.flatnonzero(missing)
             raise CaseError(
@@ -360,7 +369,7 @@ def _validate(case: Case) -> None:
         raise CaseError(f"case {name!r}: branch rows {rows.tolist()} have zero impedance (r = x = 0)")
     if np.any(branches.tap_ratio <= 0):
         raise CaseError(f"case {name!r}: branch tap ratios must be positive")
-    missing = ~np.isin(gens.bus_id, buses.bus_id)
+    missing = unknown(gens.bus_id)
     if np.any(missing):
         raise CaseError(
             f"case {name!r}: generators at bus {gens.bus_id[missing].tolist()}, which is not in the bus table"

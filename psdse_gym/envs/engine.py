@@ -65,6 +65,10 @@ class _Draw:
 
     scenario: Scenario
     load_scale: float
+    case: Case
+    """The truth's case: the loading drawn, and on model-error tasks its perturbed parameters."""
+    power_flow: PowerFlowResult
+    """The truth's operating point."""
     system: SwingSystem
     truth_mats: MeasurementMatrices
     available: NDArray[np.bool_]
@@ -162,7 +166,7 @@ class EpisodeEngine(ReportEngine):
                 last = (drawn, exc)
                 continue  # a sampled draw that does not make a valid episode: draw again
             noise = rng.standard_normal((self.n_reports, self.n_machines)) * cfg.process_noise_pu
-            return _Draw(drawn, scale, system, mats, available, noise)
+            return _Draw(drawn, scale, case, pf, system, mats, available, noise)
         drawn, exc = last
         raise SimulationError(
             f"no valid episode after {MAX_DRAWS} draws from {cfg.sampler!r}; the last draw ({drawn.name}) "
@@ -260,8 +264,6 @@ class EpisodeEngine(ReportEngine):
             )
             self.model.set_episode(row, *known, revealed=0, process_noise_cov=process_noise_cov[i])
             if self._candidate_events is not None:
-                if model_pf is None:
-                    model_pf = self._power_flow(model_case, nominal=draw.load_scale == 1.0)
                 fill_candidates(
                     self.model.candidates, row, model_case, model_pf, model_system, self._candidate_events,
                     self.layout, prior_mean, prior_cov, process_noise_cov[i],
@@ -287,14 +289,14 @@ class EpisodeEngine(ReportEngine):
 
     def _model_of(
         self, draw: _Draw
-    ) -> tuple[SwingSystem, MeasurementMatrices, NDArray[np.bool_], Case, PowerFlowResult | None]:
+    ) -> tuple[SwingSystem, MeasurementMatrices, NDArray[np.bool_], Case, PowerFlowResult]:
         """The estimator's model of a draw: its system, measurement matrices and channels, and the
-        model's case and power flow (None where the truth's serves: no model error)."""
+        model's case and power flow (the truth's where there is no model error)."""
         cfg = self.config
-        model_case = scale_loading(cfg.case, draw.load_scale)
         if cfg.model_error is None:
-            return draw.system, draw.truth_mats, draw.available, model_case, None
+            return draw.system, draw.truth_mats, draw.available, draw.case, draw.power_flow
         # The truth's parameters were perturbed; the model keeps the nominal ones.
+        model_case = scale_loading(cfg.case, draw.load_scale)
         model_pf = self._power_flow(model_case, nominal=draw.load_scale == 1.0)
         model_system, _, model_mats, model_available = self._schedule_of(model_case, draw.scenario, model_pf)
         return model_system, model_mats, model_available, model_case, model_pf

@@ -9,6 +9,7 @@ candidate networks when the topology is not telemetered.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -174,8 +175,20 @@ class ScenarioSampler:
         return Scenario(tuple(events), name=name), load_scale
 
 
+#: `tripable_branches` of each case seen, by bus (a case's topology does not change; every
+#: draw of a sampler asks the same case about one bus, and each answer costs island searches).
+_TRIPABLE: weakref.WeakKeyDictionary[Case, dict[int, list[tuple[int, int, int]]]] = weakref.WeakKeyDictionary()
+
+
 def tripable_branches(case: Case, bus: int) -> list[tuple[int, int, int]]:
     """``(from, to, circuit)`` of in-service branches at ``bus`` whose loss keeps one island."""
+    by_bus = _TRIPABLE.setdefault(case, {})
+    if int(bus) not in by_bus:
+        by_bus[int(bus)] = _tripable_branches(case, int(bus))
+    return list(by_bus[int(bus)])
+
+
+def _tripable_branches(case: Case, bus: int) -> list[tuple[int, int, int]]:
     br = case.branches
     out = []
     seen: dict[tuple[int, int], int] = {}

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from psdse_gym.cases import ISOLATED, PQ, PV, REF, Case
 from psdse_gym.errors import PowerFlowError
 from psdse_gym.grid.topology import buses_cut_off
-from psdse_gym.grid.ybus import build_ybus
+from psdse_gym.grid.ybus import DENSE_MAX_BUSES, build_ybus
 
 
 #: Stand-in for an infinite generator Q limit when sharing a bus's Q among its units.
@@ -102,11 +102,6 @@ def check_connected(case: Case, branch_in_service: NDArray[np.bool_] | None = No
         )
 
 
-#: Systems up to this many buses use dense matrices for the Newton steps (faster there:
-#: building sparse matrices costs more than the dense solve).
-DENSE_MAX_BUSES = 200
-
-
 def _jacobian_dense(
     ybus: NDArray[np.complex128], v: NDArray[np.complex128], pvpq: NDArray[np.int64], pq: NDArray[np.int64]
 ) -> NDArray[np.float64]:
@@ -115,10 +110,13 @@ def _jacobian_dense(
     v_norm = v / np.abs(v)
     ds_dva = 1j * v[:, None] * np.conj(np.diag(i_bus) - ybus * v[None, :])
     ds_dvm = v[:, None] * np.conj(ybus * v_norm[None, :]) + np.diag(np.conj(i_bus) * v_norm)
-    return np.block([
-        [ds_dva[np.ix_(pvpq, pvpq)].real, ds_dvm[np.ix_(pvpq, pq)].real],
-        [ds_dva[np.ix_(pq, pvpq)].imag, ds_dvm[np.ix_(pq, pq)].imag],
-    ])
+    n_pvpq = len(pvpq)
+    jac = np.empty((n_pvpq + len(pq), n_pvpq + len(pq)))
+    jac[:n_pvpq, :n_pvpq] = ds_dva[np.ix_(pvpq, pvpq)].real
+    jac[:n_pvpq, n_pvpq:] = ds_dvm[np.ix_(pvpq, pq)].real
+    jac[n_pvpq:, :n_pvpq] = ds_dva[np.ix_(pq, pvpq)].imag
+    jac[n_pvpq:, n_pvpq:] = ds_dvm[np.ix_(pq, pq)].imag
+    return jac
 
 
 def _jacobian(

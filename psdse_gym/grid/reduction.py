@@ -11,7 +11,8 @@ admittances. With bus voltages V_B and internal EMFs E' (no current injected at 
 so ``V_B = K E'`` with ``K = -Y_BB^-1 Y_BG`` (the voltage reconstruction matrix) and
 ``I = Y_red E'`` with ``Y_red = Y_GG + Y_GB K``. A bolted fault at bus f removes f from the
 bus set (V_f = 0); a fault through an impedance adds its admittance at f. Y_BB is
-factorized sparsely (SuperLU); no dense inverse is formed.
+factorized, never inverted: densely (LAPACK) up to `DENSE_MAX_BUSES` buses, where building a
+sparse matrix costs more than the dense factors, sparsely (SuperLU) above.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from numpy.typing import NDArray
 
 from psdse_gym.cases import Case
 from psdse_gym.errors import SimulationError
-from psdse_gym.grid.ybus import build_ybus
+from psdse_gym.grid.ybus import DENSE_MAX_BUSES, build_ybus
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,9 +82,14 @@ def machine_admittance(case: Case) -> NDArray[np.complex128]:
 
 
 def augmented_bus_matrix(
-    case: Case, config: NetworkConfig, machine_admittance_pu: NDArray[np.complex128] | None = None
-) -> sp.csc_matrix:
-    """Y_BB: the bus admittance matrix plus loads, machine and (non-bolted) fault shunts.
+    case: Case,
+    config: NetworkConfig,
+    machine_admittance_pu: NDArray[np.complex128] | None = None,
+    *,
+    dense: bool = False,
+) -> sp.csc_matrix | NDArray[np.complex128]:
+    """Y_BB: the bus admittance matrix plus loads, machine and (non-bolted) fault shunts,
+    ``(n_bus, n_bus)`` complex pu, CSC (or a dense array with ``dense``).
 
     ``machine_admittance_pu`` (``(n,)``, system base) is each in-service machine's shunt at its
     terminal bus; default `machine_admittance` (the classical ``1/(R_a + j x'_d)``). Bolted
@@ -94,7 +100,11 @@ def augmented_bus_matrix(
     finite_fault = np.where(config.bolted, 0.0, config.fault_admittance_pu)
     shunt += finite_fault
     np.add.at(shunt, case.machine_bus_index(), y_g)
-    return (build_ybus(case, config.branch_in_service) + sp.diags(shunt)).tocsc()
+    ybus = build_ybus(case, config.branch_in_service, dense=dense)
+    if dense:
+        ybus[np.diag_indices(case.n_bus)] += shunt
+        return ybus
+    return (ybus + sp.diags(shunt)).tocsc()
 
 
 def reduce_network(
@@ -114,7 +124,8 @@ def reduce_network(
     gen_bus = case.machine_bus_index()
     n, n_bus = len(y_g), case.n_bus
     keep = np.flatnonzero(~config.bolted)
-    y_bb = augmented_bus_matrix(case, config, y_g)[keep][:, keep].tocsc()
+    dense = n_bus <= DENSE_MAX_BUSES
+    y_aug = augmented_bus_matrix(case, config, y_g, dense=dense)
     # Y_BG[bus_i, i] = -y_g,i, restricted to the buses kept.
     position = np.full(n_bus, -1)
     position[keep] = np.arange(len(keep))
@@ -122,10 +133,12 @@ def reduce_network(
     live = position[gen_bus] >= 0
     y_bg[position[gen_bus[live]], np.flatnonzero(live)] = -y_g[live]
     try:
-        lu = spla.splu(y_bb)
-    except RuntimeError as exc:  # "Factor is exactly singular"
+        if dense:
+            k_kept = np.linalg.solve(y_aug if len(keep) == n_bus else y_aug[np.ix_(keep, keep)], y_bg)
+        else:
+            k_kept = spla.splu(y_aug[keep][:, keep].tocsc()).solve(y_bg)
+    except (RuntimeError, np.linalg.LinAlgError) as exc:  # "Factor is exactly singular", "Singular matrix"
         raise SimulationError(f"case {case.name!r}: network matrix is singular in this stage ({exc})") from None
-    k_kept = lu.solve(y_bg)
     del y_bg  # peak memory: two (n_bus, n) arrays at a time, not four (ACTIVSg2000: 14 MB each)
     np.negative(k_kept, out=k_kept)
     if len(keep) == n_bus:

@@ -20,6 +20,11 @@ from numpy.typing import NDArray
 from psdse_gym.cases import Case
 from psdse_gym.errors import CaseError
 
+#: Networks up to this many buses are assembled and solved as dense matrices (the power flow's
+#: Newton steps, the Kron reductions): below it, building a sparse matrix costs more than the
+#: dense factorization it would save.
+DENSE_MAX_BUSES = 200
+
 
 @dataclass(frozen=True)
 class BranchAdmittances:
@@ -84,7 +89,8 @@ def build_ybus(
     branch_in_service
         Optional override of the branch status, shape ``(n_branch,)``; default: the case's.
     dense
-        Return a dense ndarray instead of a CSR matrix (for small systems).
+        Return a dense ndarray instead of a CSR matrix (for small systems, see
+        `DENSE_MAX_BUSES`); the stamps are summed into it directly.
     """
     adm = branch_admittances(case, branch_in_service)
     n = case.n_bus
@@ -93,8 +99,11 @@ def build_ybus(
     rows = np.concatenate([f, f, t, t, diag])
     cols = np.concatenate([f, t, f, t, diag])
     vals = np.concatenate([adm.y_ff, adm.y_ft, adm.y_tf, adm.y_tt, bus_shunt_admittance(case)])
-    ybus = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))  # duplicates are summed
-    return ybus.toarray() if dense else ybus
+    if dense:
+        ybus = np.zeros((n, n), dtype=complex)
+        np.add.at(ybus, (rows, cols), vals)
+        return ybus
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))  # duplicates are summed
 
 
 def build_branch_matrices(

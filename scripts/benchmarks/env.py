@@ -119,8 +119,11 @@ def bench_env(args: BenchArgs) -> Table:
     s_step_rate = n * n_steps / (s_steps_s * scale)
     s_full_rate = n * n_steps / ((s_reset_s + s_steps_s) * scale)
 
-    # Whole episodes of the SyncVectorEnv against the draw and the truth's RK4 steps alone.
-    draw_floor_ratio = (s_reset_s + s_steps_s) * scale / (n * (draw_s + truth_rk4_s))
+    # Whole episodes of the SyncVectorEnv against the draw and the truth's RK4 steps alone, and
+    # against the truth's steps alone (what a draw that cost nothing would leave).
+    sync_episode_s = (s_reset_s + s_steps_s) * scale / n
+    draw_floor_ratio = sync_episode_s / (draw_s + truth_rk4_s)
+    rk4_ceiling_ratio = sync_episode_s / truth_rk4_s
     table = Table(
         title=f"env: {_ENV_ID}, {n_steps} reports per episode ({engine.config.substeps_per_report} RK4 sub-steps each)",
         columns=["quantity", "value", "target", "met"],
@@ -153,6 +156,12 @@ def bench_env(args: BenchArgs) -> Table:
             f"{1e3 * draw_s:.1f} ms (sampler, power flow, reductions; median of {_ENV_DRAWS_TIMED}) + "
             f"{1e3 * truth_rk4_s:.1f} ms; incl. reset at most {draw_floor_ratio:.1f}x",
         ],
+        [
+            "ceiling: the truth's compiled RK4 steps alone (a draw that cost nothing)",
+            f"incl. reset at most {rk4_ceiling_ratio:.1f}x",
+            f">= {_ENV_TARGET_VS_SYNC:g}x",
+            "yes" if rk4_ceiling_ratio >= _ENV_TARGET_VS_SYNC else "NO",
+        ],
         ["raw RK4Integrator, one episode's sub-steps", f"{1e3 * raw_s:.1f} ms"],
         ["scalar episode (reset + steps)", f"{1e3 * episode_s:.1f} ms"],
         [
@@ -173,10 +182,16 @@ def bench_env(args: BenchArgs) -> Table:
             f"incl. reset misses {_ENV_TARGET_VS_SYNC:g}x: the reset simulates the whole episode "
             f"({v_reset_s:.2f} s of {v_reset_s + v_steps_s:.2f} s for {n} episodes), batched RK4 whose per-scenario "
             "cost is the simulator's (see the sim section); the scalar envs pay that RK4 work at batch 1 plus "
-            f"overhead. Each episode's own draw ({1e3 * draw_s:.1f} ms: a power flow and sparse Kron reductions per "
+            f"overhead. Each episode's own draw ({1e3 * draw_s:.1f} ms: a power flow and a Kron reduction per "
             f"stage, done alike in both) and its truth's compiled RK4 steps ({1e3 * truth_rk4_s:.1f} ms) cap the "
             f"ratio at {draw_floor_ratio:.1f}x"
         )
+        if rk4_ceiling_ratio < _ENV_TARGET_VS_SYNC:
+            table.notes.append(
+                f"incl. reset cannot reach {_ENV_TARGET_VS_SYNC:g}x on this machine: a whole scalar episode "
+                f"({1e3 * sync_episode_s:.1f} ms in the SyncVectorEnv) is {rk4_ceiling_ratio:.1f}x the batched truth's "
+                "compiled steps alone, which every episode needs (the step is chosen for accuracy, the sim section)"
+            )
     if overhead >= _ENV_TARGET_OVERHEAD:
         table.notes.append(
             f"overhead misses {100 * _ENV_TARGET_OVERHEAD:.0f} %: the episode's draw ({1e3 * draw_s:.1f} ms) alone is "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from psdse_gym.dynamics import BusFault, FaultClear, LineTrip, Scenario
 from psdse_gym.dynamics.stages import check_not_islanded
 from psdse_gym.cases import scale_loading
 from psdse_gym.envs import FixedScenario, ModelError, ScenarioSampler, tripable_branches
+from psdse_gym.envs import sampler as sampler_module
 from psdse_gym.errors import PsdseError, ScenarioError
 
 RNG_SEED = 5
@@ -68,6 +71,24 @@ def test_tripable_branches_never_island(ieee39):
             check_not_islanded(ieee39, mask, "test")
     # Bus 30's only branch (to 2) cannot go without islanding its generator.
     assert tripable_branches(ieee39, 30) == []
+
+
+def test_tripable_branches_are_computed_once_per_case_and_bus(ieee39):
+    """The cached answer is the search's own, and a caller changing its copy changes nothing."""
+    for bus in ieee39.buses.bus_id:
+        assert tripable_branches(ieee39, int(bus)) == sampler_module._tripable_branches(ieee39, int(bus))
+    first = tripable_branches(ieee39, 16)
+    first.clear()
+    assert tripable_branches(ieee39, 16) == sampler_module._tripable_branches(ieee39, 16) != []
+    # Another case with the same bus numbers gets its own answer, not the cached one: with line
+    # 16-17 open, it is no longer a candidate at bus 16.
+    rows = np.flatnonzero((ieee39.branches.from_bus == 16) & (ieee39.branches.to_bus == 17))
+    in_service = ieee39.branches.in_service.copy()
+    in_service[rows] = False
+    other = ieee39.replace(branches=dataclasses.replace(ieee39.branches, in_service=in_service))
+    assert (16, 17, 0) in tripable_branches(ieee39, 16)
+    assert tripable_branches(other, 16) == sampler_module._tripable_branches(other, 16)
+    assert (16, 17, 0) not in tripable_branches(other, 16)
 
 
 def test_fixed_scenario_ignores_the_generator(ieee39):

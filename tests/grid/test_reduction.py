@@ -18,7 +18,7 @@ import pytest
 from psdse_gym.cases import Case, load_case
 from psdse_gym.dynamics import BusFault, FaultClear, LineTrip, LoadStep, Scenario, build_schedule, electrical_power
 from psdse_gym.errors import SimulationError
-from psdse_gym.grid import solve_power_flow
+from psdse_gym.grid import reduction, solve_power_flow
 from psdse_gym.grid.reduction import (
     NetworkConfig,
     load_admittance,
@@ -30,6 +30,9 @@ from psdse_gym.grid.reduction import (
 FULL_NETWORK_ATOL_PU = 1e-10
 #: Y_red symmetry (no phase shifters in these cases) and exact zeros, pu.
 STRUCTURE_ATOL_PU = 1e-12
+#: Dense (LAPACK) against sparse (SuperLU) factors of the same Y_BB: relative to the largest
+#: entry of Y_red, and absolute for the reconstruction (entries of order 1).
+FACTORIZATION_RTOL = 1e-12
 #: A fault through 1e-9 pu approaches the bolted fault to first order in z.
 TINY_FAULT_Z_PU = 1e-9
 TINY_FAULT_ATOL_PU = 1e-6
@@ -266,8 +269,30 @@ def test_lossless_network_reduces_to_a_purely_imaginary_matrix():
     np.testing.assert_allclose(y_red.real, 0.0, rtol=0, atol=STRUCTURE_ATOL_PU)
 
 
-def test_floating_bus_is_a_simulation_error():
+@pytest.mark.parametrize("case_name", ["ieee39", "case300"])
+def test_dense_and_sparse_factorizations_agree(case_name, monkeypatch):
+    """Every stage of a fault-and-trip on a small case (dense below `DENSE_MAX_BUSES`) and on
+    case300 (sparse): the other factorization gives the same matrices to rounding."""
+    scenarios = {
+        "ieee39": Scenario([BusFault(16, 1.0), FaultClear(1.05), LineTrip(16, 17, 1.05)]),
+        "case300": Scenario([BusFault(175, 1.0, 0.01j), FaultClear(1.05), LineTrip(142, 175, 1.05)]),
+    }
+    case = load_case(case_name)
+    pf = solve_power_flow(case)
+    native = build_schedule(case, scenarios[case_name], pf)
+    other = 0 if case.n_bus <= reduction.DENSE_MAX_BUSES else case.n_bus
+    monkeypatch.setattr(reduction, "DENSE_MAX_BUSES", other)
+    swapped = build_schedule(case, scenarios[case_name], pf)
+    for a, b in zip(native.stages, swapped.stages):
+        scale = np.max(np.abs(a.y_red))
+        np.testing.assert_allclose(b.y_red, a.y_red, rtol=0, atol=FACTORIZATION_RTOL * scale)
+        np.testing.assert_allclose(b.v_recon, a.v_recon, rtol=0, atol=FACTORIZATION_RTOL)
+
+
+@pytest.mark.parametrize("dense_max_buses", [0, 1000])
+def test_floating_bus_is_a_simulation_error(dense_max_buses, monkeypatch):
     # Bus 4 of wscc9 has no load and no shunt; opening its three branches leaves its row zero.
+    monkeypatch.setattr(reduction, "DENSE_MAX_BUSES", dense_max_buses)
     case = load_case("wscc9")
     config = _prefault_config(case, solve_power_flow(case))
     in_service = config.branch_in_service.copy()
