@@ -9,7 +9,8 @@ and cosine are scalar libm calls). This module takes whole RK4 steps in one numb
   runs over contiguous lanes of independent scenarios and compiles to SIMD code; the
   arithmetic of a row does not depend on its block or its neighbours (no reassociation, no
   fused multiply-add), so a batch of one gives the numbers of the same row in a batch of a
-  thousand, bit for bit;
+  thousand, bit for bit; a block of a few rows (a scenario alone) is stepped row by row with
+  scalar accumulators instead (`ROW_BY_ROW_BELOW`), the same operations in the same order;
 - the cos and sin of each angle come from one polynomial kernel (`sincos`: fdlibm's
   range reduction and minimax polynomials, within 2^-53 of libm's), which vectorizes where
   libm's calls do not;
@@ -47,6 +48,10 @@ _JACOBIAN_SIGNATURE = numba.void(
 #: Rows a kernel block holds: a multiple of the SIMD width (8 doubles with AVX-512), small
 #: enough that a block's reduced networks stay in the first-level cache.
 BLOCK_ROWS = 32
+#: A block of fewer rows than this (a scenario alone, the last rows of a batch) is stepped row
+#: by row with scalar accumulators: its row-innermost loops would fill no SIMD register and pay
+#: a loop per entry of the network. The numbers are the same either way.
+ROW_BY_ROW_BELOW = 5
 
 # fdlibm's pi/2 in three parts for Cody-Waite range reduction (e_rem_pio2.c), exact for
 # |x| < 2^20 pi/2; beyond it `sincos` falls back to libm.
@@ -131,6 +136,47 @@ def _swing_rhs_block(z, k, w, y_re, y_im, e_mag, p_mech, m_inertia, d, e_re, e_i
 
 
 @numba.njit(cache=True)
+def _rk4_swing_row(x, h, n_steps, y_re, y_im, e_mag, p_mech, m_inertia, d, out, x0, z, k, e_re, e_im):
+    """`_rk4_swing`'s steps of one row ``x (2n,)`` into ``out (2n,)``, network ``y_re, y_im (n, n)``,
+    parameters ``(n,)``; ``x0, z (2n,)``, ``k (4, 2n)``, ``e_re, e_im (n,)`` are scratch. Every
+    operation is the block loops' own, in their order, so the numbers are theirs bit for bit."""
+    n_states = x.shape[0]
+    n = n_states // 2
+    for q in range(n_states):
+        x0[q] = x[q]
+    for _ in range(n_steps):
+        for stage in range(4):
+            if stage > 0:
+                c = h if stage == 3 else 0.5 * h
+                for q in range(n_states):
+                    z[q] = x0[q] + c * k[stage - 1, q]
+            at = x0 if stage == 0 else z
+            for j in range(n):  # `_swing_rhs_block` for one row
+                if abs(at[j]) < REDUCTION_LIMIT_RAD:
+                    sin_d, cos_d = sincos_reduced(at[j])
+                    e_re[j] = e_mag[j] * cos_d
+                    e_im[j] = e_mag[j] * sin_d
+                else:
+                    e_re[j] = e_mag[j] * math.cos(at[j])
+                    e_im[j] = e_mag[j] * math.sin(at[j])
+            for i in range(n):
+                i_re = 0.0
+                i_im = 0.0
+                for j in range(n):
+                    i_re += y_re[i, j] * e_re[j] - y_im[i, j] * e_im[j]
+                    i_im += y_re[i, j] * e_im[j] + y_im[i, j] * e_re[j]
+                p_e = e_re[i] * i_re + e_im[i] * i_im
+                omega = at[n + i]
+                k[stage, i] = omega
+                k[stage, n + i] = (p_mech[i] - p_e - d[i] * omega) / m_inertia[i]
+        for q in range(n_states):
+            slope = k[0, q] + 2.0 * k[1, q] + 2.0 * k[2, q] + k[3, q]
+            x0[q] = x0[q] + (h / 6.0) * slope
+    for q in range(n_states):
+        out[q] = x0[q]
+
+
+@numba.njit(cache=True)
 def _angle_jacobian_block(w, y_re, y_im, e_re, e_im, m_inertia, jd, row_sum):
     """``jd = -M^-1 dP_e/d delta (n, n, BLOCK_ROWS)`` at the E' of the last `_swing_rhs_block` call.
 
@@ -192,8 +238,20 @@ def _rk4_swing(x, h, n_steps, y_re, y_im, episode, blocked_re, blocked_im, e_mag
     big_x, zt = np.empty((nt, nt, bw)), np.empty((nt, nt, bw))
     kt = np.empty((4, nt, nt, bw))
     jd, cb = np.empty((nt // 2, nt // 2, bw)), np.empty((nt // 2, bw))
+    row_x0, row_z, row_k = np.empty(n_states), np.empty(n_states), np.empty((4, n_states))
+    row_e_re, row_e_im = np.empty(n), np.empty(n)
     for start in range(0, n_rows, bw):
         w = min(bw, n_rows - start)
+        if w < ROW_BY_ROW_BELOW and not tangent:
+            for b in range(w):
+                r = start + b
+                if blocked:
+                    net_re, net_im = blocked_re[start // bw, :, :, b], blocked_im[start // bw, :, :, b]
+                else:
+                    net_re, net_im = y_re[episode[r]], y_im[episode[r]]
+                _rk4_swing_row(x[r], h[r], n_steps, net_re, net_im, e_mag[r], p_mech[r], m_inertia[r], d[r], out[r],
+                               row_x0, row_z, row_k, row_e_re, row_e_im)
+            continue
         for b in range(w):  # gather the block, row index innermost
             r = start + b
             hb[b] = h[r]

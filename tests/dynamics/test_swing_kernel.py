@@ -20,7 +20,7 @@ from psdse_gym.dynamics.integrators import (
     rk4_step_numpy,
     rk4_steps_jacobian,
 )
-from psdse_gym.dynamics.swing_kernel import BLOCK_ROWS, sincos
+from psdse_gym.dynamics.swing_kernel import BLOCK_ROWS, ROW_BY_ROW_BELOW, sincos
 from psdse_gym.grid import solve_power_flow
 
 SEED = 17
@@ -136,6 +136,29 @@ def test_a_row_does_not_depend_on_its_batch_nor_on_how_its_steps_are_grouped():
     for _ in range(8):
         one_at_a_time = rk4_step(one_at_a_time, 1 / 480, y, e, pm, m, d)
     np.testing.assert_array_equal(one_at_a_time, together)
+
+
+@pytest.mark.parametrize("tail", range(1, ROW_BY_ROW_BELOW + 1))
+def test_rows_stepped_one_by_one_equal_the_same_rows_in_a_full_block(tail):
+    """A block of fewer than `ROW_BY_ROW_BELOW` rows takes the scalar row-by-row loop, a full one
+    the SIMD block loops: the same numbers bit for bit, out-of-range and non-finite angles included."""
+    rng = np.random.default_rng(SEED + tail)
+    batch = BLOCK_ROWS + tail  # a full block, then `tail` rows
+    x, y, e, pm, m, d = _random_swing(rng, batch, n=7)
+    x[::5, 0] = 2.5e6  # beyond the polynomial's reduction: libm's cos and sin on both paths
+    x[3, 1] = np.nan
+    h = rng.uniform(1e-3, 5e-3, (batch, 1))
+    with np.errstate(invalid="ignore"):
+        together = rk4_step(x, h, y, e, pm, m, d, n_steps=5)
+        for b in range(batch):
+            row = slice(b, b + 1)
+            alone = rk4_step(x[row], h[row], y[row], e[row], pm[row], m[row], d[row], n_steps=5)
+            np.testing.assert_array_equal(alone[0], together[b])
+        # The leading rows, now a block of `tail` rows alone, step row by row as well.
+        head = slice(0, tail)
+        np.testing.assert_array_equal(rk4_step(x[head], h[head], y[head], e[head], pm[head], m[head], d[head], 5),
+                                      together[head])
+    assert np.isnan(together[3]).all() and np.isfinite(together[4]).all()
 
 
 def _numpy_report_jacobian(x, h, y, e, pm, m, d, n_steps):
