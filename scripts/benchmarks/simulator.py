@@ -258,9 +258,9 @@ def bench_simulator(args: BenchArgs) -> Table:
         )
     if vs_unbatched < _SIM_TARGET_VS_UNBATCHED:
         table.notes.append(
-            f"batched RK4 / unbatched RK4 misses {_SIM_TARGET_VS_UNBATCHED:g}x: a scenario alone takes the same "
-            "compiled steps on one SIMD lane instead of eight, plus the integrator's per-call work; batching "
-            "buys the lanes and that work, not the arithmetic"
+            f"batched RK4 / unbatched RK4 misses {_SIM_TARGET_VS_UNBATCHED:g}x: a scenario alone takes the "
+            "kernel's scalar row-by-row loop (the same operations), the batch its SIMD loops over eight scenarios "
+            "a lane set; batching buys those lanes and the integrator's per-call work, not the arithmetic"
         )
     if args.quick:
         table.notes.append("--quick: reduced sizes; the targets refer to the full run")
