@@ -282,11 +282,9 @@ class Case:
         # Fast path, one search for all (called for thousands of branch ends on big cases).
         if ids.dtype.kind in "iu" or (ids.dtype.kind == "f" and np.all(np.isfinite(ids))):
             as_int = ids.astype(np.int64)
-            order = self._bus_order
-            sorted_ids = self.buses.bus_id[order]
-            k = np.minimum(np.searchsorted(sorted_ids, as_int), len(sorted_ids) - 1)
-            if np.all((sorted_ids[k] == as_int) & (as_int == ids)):
-                return order[k]
+            k, found = self._search_sorted(as_int)
+            if np.all(found & (as_int == ids)):
+                return self._bus_order[k]
         out = np.empty(ids.shape, dtype=np.int64)
         for k, b in enumerate(ids.reshape(-1)):
             try:
@@ -297,6 +295,13 @@ class Case:
                     f"{_summarize(self.buses.bus_id)}"
                 ) from None
         return out
+
+    def _search_sorted(self, ids: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """``(k, found)``: where integer bus numbers ``ids`` fall in the ascending bus order
+        (`_bus_order`), and which of them are buses of the case."""
+        sorted_ids = self.buses.bus_id[self._bus_order]
+        k = np.minimum(np.searchsorted(sorted_ids, ids), len(sorted_ids) - 1)
+        return k, sorted_ids[k] == ids
 
     def has_bus(self, bus_id: int) -> bool:
         return int(bus_id) in self._index
@@ -340,11 +345,6 @@ def _validate(case: Case) -> None:
     repeated = sorted_ids[1:] == sorted_ids[:-1]
     if np.any(repeated):
         raise CaseError(f"case {name!r}: bus numbers not unique: {np.unique(sorted_ids[1:][repeated]).tolist()}")
-
-    def unknown(ids: NDArray[np.int64]) -> NDArray[np.bool_]:
-        at = np.minimum(np.searchsorted(sorted_ids, ids), len(sorted_ids) - 1)
-        return sorted_ids[at] != ids
-
     bad_type = ~np.isin(buses.bus_type, (PQ, PV, REF, ISOLATED))
     if np.any(bad_type):
         raise CaseError(
@@ -356,7 +356,7 @@ def _validate(case: Case) -> None:
     if np.any(buses.vm_pu <= 0):
         raise CaseError(f"case {name!r}: bus {buses.bus_id[buses.vm_pu <= 0].tolist()} has Vm <= 0")
     for label, ends in (("from", branches.from_bus), ("to", branches.to_bus)):
-        missing = unknown(ends)
+        missing = ~case._search_sorted(ends)[1]
         if np.any(missing):
             rows = np.flatnonzero(missing)
             raise CaseError(
@@ -369,7 +369,7 @@ def _validate(case: Case) -> None:
         raise CaseError(f"case {name!r}: branch rows {rows.tolist()} have zero impedance (r = x = 0)")
     if np.any(branches.tap_ratio <= 0):
         raise CaseError(f"case {name!r}: branch tap ratios must be positive")
-    missing = unknown(gens.bus_id)
+    missing = ~case._search_sorted(gens.bus_id)[1]
     if np.any(missing):
         raise CaseError(
             f"case {name!r}: generators at bus {gens.bus_id[missing].tolist()}, which is not in the bus table"
