@@ -30,11 +30,12 @@ _FILTERS_ENV_ID = "psdse_gym/NewEngland39-v1"
 _FILTERS_SEED = 2000
 #: Native / filterpy rate targets, per filter and batch size (the full run's sizes).
 _FILTERS_TARGETS = {("UKF", 1): 20.0, ("UKF", 64): 50.0, ("EKF", 1): 5.0, ("EKF", 64): 50.0}
-#: What the transition's time is, per filter and batch of one or more (the miss notes).
-_TRANSITION_COST = {
-    ("UKF", True): "the compiled RK4 sub-steps, which filterpy calls once per sigma point and the native filter "
-    "once for all of them",
-    ("UKF", False): "the compiled RK4 sub-steps of every sigma point of every episode: arithmetic, not overhead",
+#: What the floor's time is, per filter and batch of one or more (the miss notes).
+_FLOOR_COST = {
+    ("UKF", True): "the compiled RK4 sub-steps and the phasors, which filterpy calls once per sigma point and the "
+    "native filter once for all of them, and the gain's products, which no form of the update avoids",
+    ("UKF", False): "the compiled RK4 sub-steps of every sigma point of every episode and the gain's products: "
+    "arithmetic, not overhead",
     ("EKF", True): "the compiled RK4 Jacobian through the sub-steps, which filterpy calls alike: at batch 1 the "
     "native filter has nothing to batch",
     ("EKF", False): "the compiled RK4 Jacobian: the tangent's n x n products of every episode and stage",
@@ -75,9 +76,24 @@ def _step_times(estimator, observations) -> list[float]:
     return times
 
 
-def _transition_times(name, native, model, full_model, stage, repeats) -> tuple[float, float, str]:
-    """The model's transition alone: ``(s natively for the batch, s per episode as the filterpy
-    reference calls it, what it is)``, at the native filter's last states."""
+def _small_matmul_rate(b: int, k: int, m: int, repeats: int) -> float:
+    """FLOP/s of the UKF update's largest product at this batch, ``b x (k x m)(m x k)`` (``G^T G``)."""
+    import numpy as np
+
+    d_z = np.random.default_rng(0).standard_normal((b, k, m))
+    d_z_t = np.swapaxes(d_z, -1, -2)
+    return 2 * b * k * k * m / median_time_s(lambda: d_z @ d_z_t, repeats)
+
+
+def _floor_times(name, native, model, full_model, stage, repeats) -> tuple[float, float, str]:
+    """What no reformulation of the native filter removes: ``(s natively for the batch, s per
+    episode as the filterpy reference spends it, what it is)``, at the native filter's last states.
+
+    EKF: the model's transition Jacobian (the reference calls the same compiled code). UKF: the
+    model's f and h on the sigma points, plus the step's dense linear algebra (`_ukf_step_flops`)
+    at the rate this machine gives the step's largest product at this batch size; the reference's
+    share is its f and h, called per sigma point.
+    """
     one = full_model.take(slice(0, 1))
     if name == "EKF":
         x = native.x.copy()
@@ -85,9 +101,17 @@ def _transition_times(name, native, model, full_model, stage, repeats) -> tuple[
         ref_s = median_time_s(lambda: one.f_jacobian(x[:1], stage[:1]), repeats)
         return native_s, ref_s, f"f_jacobian ({model.substeps_per_report} RK4 sub-steps)"
     sigmas = native.sigmas_f.copy()
-    native_s = median_time_s(lambda: model.f(sigmas, stage), repeats)
-    ref_s = sigmas.shape[1] * median_time_s(lambda: one.f(sigmas[:1, 0], stage[:1]), repeats)
-    return native_s, ref_s, f"f on {sigmas.shape[1]} sigma points"
+    b, k = sigmas.shape[:2]
+    n, m = model.n_states, model.n_channels
+    f_s = median_time_s(lambda: model.f(sigmas, stage), repeats)
+    h_s = median_time_s(lambda: model.h(sigmas, stage), repeats)
+    algebra_s = _ukf_step_flops(b, n, k, m) / _small_matmul_rate(b, k, m, repeats)
+    point = sigmas[:1, :1]
+    ref_s = k * (
+        median_time_s(lambda: one.f(point[:, 0], stage[:1]), repeats)
+        + median_time_s(lambda: one.h(point, stage[:1])[:, 0], repeats)
+    )
+    return f_s + h_s + algebra_s, ref_s, f"f and h on {k} sigma points, dense algebra at matmul rate"
 
 
 def bench_filters(args: BenchArgs) -> Table:
@@ -162,34 +186,34 @@ def bench_filters(args: BenchArgs) -> Table:
             native_rate = batch / native_step_s
             ratio = native_rate / ref_rate
             target = _FILTERS_TARGETS.get((name, batch))
-            # The model's transition alone, natively (one batched call) and as the reference calls it.
+            # What no reformulation removes, natively and as the reference spends it.
             stage = stage_b[:batch]
-            transition_s, ref_transition_s, what = _transition_times(name, native, model, full_model, stage, repeats)
-            bound = batch * ref_step_s / transition_s  # the ratio if the native filter's own algebra were free
+            transition_s, ref_transition_s, what = _floor_times(name, native, model, full_model, stage, repeats)
+            bound = batch * ref_step_s / transition_s  # the ratio if the rest of the native step were free
             rows += [
                 [
                     f"native {name}, {batch} batched",
                     f"{native_rate:,.0f} episode-steps/s ({1e3 * native_step_s:.2f} ms per step; "
-                    f"model {what} {1e3 * transition_s:.2f} ms of it)",
+                    f"{what} {1e3 * transition_s:.2f} ms of it)",
                 ],
                 [
                     f"native / filterpy {name}, batch {batch}", f"{ratio:.1f}x",
                     "" if target is None else f">= {target:g}x", "" if target is None else yes(ratio >= target),
                 ],
-                [f"floor: the model's {what} alone, batch {batch}", f"native / filterpy at most {bound:.1f}x"],
+                [f"floor: {what}, batch {batch}", f"native / filterpy at most {bound:.1f}x"],
             ]
             if target is not None and ratio < target:
-                # Both filters spend their transition in the same SystemModel code: the native
-                # filter saves only what it batches (episodes, sigma points) and its own algebra.
+                # Both filters spend their model calls in the same SystemModel code: the native
+                # filter saves only what it batches (episodes, sigma points) and its own overhead.
                 other_s = max(native_step_s - transition_s, 0.0)
                 ref_other_s = max(ref_step_s - ref_transition_s, 0.0)
                 table.notes.append(
-                    f"{name} batch {batch} misses {target:g}x: the model's {what} costs "
-                    f"{1e3 * transition_s:.2f} ms natively for {batch} episode(s) and "
-                    f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy calls it (the same SystemModel "
-                    f"code); filter algebra {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per "
-                    f"episode in filterpy; with free native algebra the ratio would be at most {bound:.1f}x "
-                    f"({_TRANSITION_COST[name, batch == 1]})"
+                    f"{name} batch {batch} misses {target:g}x: {what} cost "
+                    f"{1e3 * transition_s:.2f} ms natively for {batch} episode(s); the model calls "
+                    f"{1e3 * ref_transition_s:.2f} ms per episode as filterpy makes them (the same SystemModel "
+                    f"code); the rest of the step {1e3 * other_s:.2f} ms native vs {1e3 * ref_other_s:.2f} ms per "
+                    f"episode in filterpy; with that rest free the ratio would be at most {bound:.1f}x "
+                    f"({_FLOOR_COST[name, batch == 1]})"
                 )
     ukf = UKF(full_model)
     model = full_model
@@ -206,9 +230,7 @@ def bench_filters(args: BenchArgs) -> Table:
     rng = np.random.default_rng(0)
     a = rng.standard_normal((_MATMUL_N, _MATMUL_N))
     peak = 2 * _MATMUL_N**3 / median_time_s(lambda: a @ a, repeats)
-    d_z = rng.standard_normal((b, k, m))
-    d_z_t = np.swapaxes(d_z, -1, -2)
-    batched = 2 * b * k * k * m / median_time_s(lambda: d_z @ d_z_t, repeats)
+    batched = _small_matmul_rate(b, k, m, repeats)
     rows += [
         [
             "UKF step split",
