@@ -34,7 +34,10 @@ expose to the network a source behind a stator impedance (`MachineComponent`).
 Evaluation order in one derivative call: machines' internal voltages from states, network
 solution (terminal V, I), machine outputs, stabilizer outputs, exciter outputs, governor
 outputs, all derivatives. A control output may feed through directly along this order but
-never loops algebraically with another control.
+never loops algebraically with another control. A control's derivative reads only the
+machine's signals and the outputs of the kinds before its own (an exciter's reads ``v_s_pu``,
+never ``efd_pu`` or ``pm_pu``), so each control's output and derivative are evaluated together
+(`Component.output_and_derivative`) when its output is due.
 
 Limits: windup limits clip an output only; non-windup (anti-windup) limits hold the state
 inside [min, max] (its derivative zeroed when it sits at a limit and pushes outward), as
@@ -142,6 +145,20 @@ class Component:
     ) -> dict[str, NDArray]:
         """The signals this unit outputs, each ``(B, U)``."""
         raise NotImplementedError
+
+    @classmethod
+    def output_and_derivative(
+        cls, p, x: NDArray, signals: Mapping[str, NDArray], refs: Mapping[str, NDArray]
+    ) -> tuple[dict[str, NDArray], NDArray[np.float64]]:
+        """`output` and `derivative` together, ``(signals out, dx/dt (B, U, k))``: how a control is evaluated.
+
+        A control's derivative reads only signals that are final when its output is evaluated (the
+        machine's, and the outputs of the kinds before its own; see the evaluation order), so
+        `DetailedSystem.derivative` evaluates both there, once. The base class calls the two
+        methods; a model whose output and derivative come out of one pass through its block
+        diagram returns both from that pass.
+        """
+        return cls.output(p, x, signals, refs), cls.derivative(p, x, signals, refs)
 
     @classmethod
     def project(cls, p, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray:

@@ -24,8 +24,8 @@ generator g's states (its machine's and its controls'), ``layout.angle_index`` /
 
 One derivative evaluation (`DetailedSystem.derivative`)
 -------------------------------------------------------
-machine sources -> network (terminal V, I) -> machine outputs -> stabilizer outputs ->
-exciter outputs -> governor outputs -> all derivatives; a loop over blocks only (model types),
+machine sources -> network (terminal V, I) -> machine outputs -> stabilizer, exciter, governor
+outputs, each with its own derivative -> the machines' derivatives; a loop over blocks only (model types),
 every block batched over episodes and units. Without an exciter a machine's E_fd, without a
 governor its P_m, stays at its initial value; without a stabilizer ``v_s = 0``. After an
 integration step the models with non-windup limits project their states back inside them
@@ -407,13 +407,16 @@ class DetailedSystem:
         }
 
     def all_signals(
-        self, x: NDArray, factors: tuple[NDArray, NDArray], p_mech_offset_pu: NDArray | None = None
+        self, x: NDArray, factors: tuple[NDArray, NDArray], p_mech_offset_pu: NDArray | None = None,
+        control_rates: dict[int, NDArray] | None = None,
     ) -> dict[str, NDArray]:
         """`signals` plus the machines' and controls' outputs (``i_fd_pu``, ``v_s_pu``, ``efd_pu``, ``pm_pu``).
 
         The evaluation order of the module docstring up to the derivatives; ``(B, n)`` each.
         ``p_mech_offset_pu`` ``(B, n)`` (internal machine order, machine base) is added to every
         machine's mechanical power after the governors: a disturbance of the prime movers.
+        ``control_rates``: a dict to receive each control block's dx/dt ``(B, U, k)``, keyed by its
+        position in `blocks`, evaluated with its output (`Component.output_and_derivative`).
         """
         sig = self.signals(x, factors)
         b = x.shape[0]
@@ -429,10 +432,17 @@ class DetailedSystem:
         sig["v_s_pu"] = np.zeros((b, n), dtype=x.dtype)
         target = {"stabilizer": "v_s_pu", "exciter": "efd_pu", "governor": "pm_pu"}
         for kind in ("stabilizer", "exciter", "governor"):
-            for block in self.blocks:
-                if block.kind == kind:
-                    out = block.model.output(block.params, block.states(x), _Gather(sig, block.machine), block.refs)
-                    sig[target[kind]][:, block.machine] = out[target[kind]]
+            for j, block in enumerate(self.blocks):
+                if block.kind != kind:
+                    continue
+                view = _Gather(sig, block.machine)
+                if control_rates is None:
+                    out = block.model.output(block.params, block.states(x), view, block.refs)
+                else:
+                    out, control_rates[j] = block.model.output_and_derivative(
+                        block.params, block.states(x), view, block.refs
+                    )
+                sig[target[kind]][:, block.machine] = out[target[kind]]
         if p_mech_offset_pu is not None:
             sig["pm_pu"] = sig["pm_pu"] + p_mech_offset_pu
         return sig
@@ -450,10 +460,14 @@ class DetailedSystem:
         ``Im f(x + i h e_k) / h`` is column k of the Jacobian to rounding (the linear network
         only: the Newton solve of saliency and ZIP loads is not).
         """
-        sig = self.all_signals(x, factors, p_mech_offset_pu)
+        control_rates: dict[int, NDArray] = {}
+        sig = self.all_signals(x, factors, p_mech_offset_pu, control_rates)
         out = np.empty_like(x)
-        for block in self.blocks:
-            block.write(out, block.model.derivative(block.params, block.states(x), self._view(block, sig), block.refs))
+        for j, block in enumerate(self.blocks):
+            rate = control_rates.get(j)
+            if rate is None:  # a machine: its derivative reads E_fd and P_m, known only now
+                rate = block.model.derivative(block.params, block.states(x), self._view(block, sig), block.refs)
+            block.write(out, rate)
         return out
 
     @property

@@ -130,6 +130,29 @@ def test_gencls_reproduces_the_classical_simulator():
     np.testing.assert_array_equal(detailed.stage, classical.stage)
 
 
+@pytest.mark.parametrize("complex_step", [False, True], ids=["real", "complex-step"])
+def test_each_control_evaluated_once_gives_the_derivative_of_outputs_then_derivatives(complex_step):
+    # The derivative evaluates each control's output and derivative together, when its output is
+    # due. The reference is the plain order: every output first, then every derivative with the
+    # final signals. Equal to the bit, away from the flat start (governors off P_m0, exciters off
+    # E_fd0, the stabilizers' outputs non-zero), for every registered model; a control whose
+    # derivative read a signal evaluated after its output (its own E_fd, a P_m) would differ.
+    system = _flat_system()
+    rng = np.random.default_rng(3)
+    x = system.x0 * (1.0 + 0.02 * rng.standard_normal(system.x0.shape)) + 0.01 * rng.standard_normal(system.x0.shape)
+    if complex_step:
+        x = x + 1e-20j * rng.standard_normal(x.shape)
+    factors = system.network.stage_factors(np.zeros(system.batch_size, dtype=np.int64))
+    offset = 0.01 * rng.standard_normal((system.batch_size, system.n_machines))
+    signals = system.all_signals(x, factors, offset)
+    assert np.any(signals["v_s_pu"] != 0.0) and not np.allclose(signals["pm_pu"], system.pm0 + offset)
+    expected = np.empty_like(x)
+    for block in system.blocks:
+        view = system._view(block, signals)
+        block.write(expected, block.model.derivative(block.params, block.states(x), view, block.refs))
+    np.testing.assert_array_equal(system.derivative(x, factors, offset), expected)
+
+
 def test_layout_names_every_state_and_finds_each_machine():
     system = _flat_system()
     layout = system.layout

@@ -166,3 +166,8 @@ class EXST1(Component):
     @classmethod
     def output(cls, p: EXST1Params, x, signals, refs):
         return {"efd_pu": cls._chain(p, x, signals, refs)[0]}
+
+    @classmethod
+    def output_and_derivative(cls, p: EXST1Params, x, signals, refs):
+        y, dx = cls._chain(p, x, signals, refs)
+        return {"efd_pu": y}, dx

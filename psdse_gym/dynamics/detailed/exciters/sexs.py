@@ -119,6 +119,11 @@ class SEXS(Component):
         return {"efd_pu": cls._chain(p, x, signals, refs)[0]}
 
     @classmethod
+    def output_and_derivative(cls, p: SEXSParams, x, signals, refs):
+        y, dx = cls._chain(p, x, signals, refs)
+        return {"efd_pu": y}, dx
+
+    @classmethod
     def project(cls, p: SEXSParams, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with E_fd put back inside its non-windup limits (after an integration step)."""
         out = np.array(x, copy=True)

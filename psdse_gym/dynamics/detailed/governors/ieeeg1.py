@@ -155,6 +155,11 @@ class IEEEG1(Component):
         return {"pm_pu": cls._chain(p, x, signals, refs)[0]}
 
     @classmethod
+    def output_and_derivative(cls, p: IEEEG1Params, x, signals, refs):
+        y, dx = cls._chain(p, x, signals, refs)
+        return {"pm_pu": y}, dx
+
+    @classmethod
     def project(cls, p: IEEEG1Params, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with the gate put back inside its non-windup limits (after an integration step)."""
         out = np.array(x, copy=True)

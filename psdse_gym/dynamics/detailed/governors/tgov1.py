@@ -118,6 +118,11 @@ class TGOV1(Component):
         return {"pm_pu": cls._chain(p, x, signals, refs)[0]}
 
     @classmethod
+    def output_and_derivative(cls, p: TGOV1Params, x, signals, refs):
+        y, dx = cls._chain(p, x, signals, refs)
+        return {"pm_pu": y}, dx
+
+    @classmethod
     def project(cls, p: TGOV1Params, x: NDArray, signals: Mapping[str, NDArray]) -> NDArray[np.float64]:
         """States ``(B, U, k)`` with the valve put back inside its non-windup limits (after an integration step)."""
         out = np.array(x, copy=True)

@@ -205,3 +205,8 @@ class IEEEST(Component):
     @classmethod
     def output(cls, p: IEEESTParams, x, signals, refs):
         return {"v_s_pu": cls._chain(p, x, signals)[0]}
+
+    @classmethod
+    def output_and_derivative(cls, p: IEEESTParams, x, signals, refs):
+        y, dx = cls._chain(p, x, signals)
+        return {"v_s_pu": y}, dx
