@@ -8,7 +8,8 @@ Model (per episode, one report interval)::
 f is the model's RK4 transition over the report interval and F, by default, its exact
 Jacobian through the RK4 sub-steps (`SystemModel.f_jacobian`), so the filter linearizes the
 map it predicts with; ``jacobian="averaged"`` linearizes once per report instead
-(`SystemModel.f_jacobian_averaged`: n x n block products only, for large systems). The
+(``f_jacobian_averaged``: the exponential of the Jacobian averaged over the report, for large
+systems and the detailed models' real-time budget). The
 process noise enters the state additively, ``L = d f / d w = I``, so the ``L Q L^T`` of the
 textbook time update is Q itself (the paper's print drops L^T).
 """
@@ -45,7 +46,10 @@ class EKF(KalmanEstimator):
         ``"averaged"`` (`SystemModel.f_jacobian_averaged`: one block exponential of the
         interval-averaged swing Jacobian; it errs by O(T^3) against the exact one, and costs
         ``O(n^3)`` once per report instead of once per sub-step; the tests bound the error at
-        60 and 30 reports/s and ``scripts/bench.py --scaling`` times both).
+        60 and 30 reports/s and ``scripts/bench.py --scaling`` times both. On the detailed
+        models `DetailedSystemModel.f_jacobian_averaged`: three complex-step derivative
+        evaluations and one N x N exponential a report in place of ``4 x substeps`` evaluations;
+        ``scripts/bench.py --only detailed-dse`` times both).
     process_noise_cov, measurement_noise_cov, initial_cov, process_noise_std
         Overrides of Q, R and the initial covariance (see `KalmanEstimator`).
     adaptive_process_noise
@@ -122,7 +126,7 @@ class EKF(KalmanEstimator):
             raise EstimatorError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
         if jacobian == "averaged" and not hasattr(model, "f_jacobian_averaged"):
             raise EstimatorError(
-                f"jacobian='averaged' needs a model with f_jacobian_averaged (the swing SystemModel); "
+                f"jacobian='averaged' needs a model with f_jacobian_averaged (the swing and detailed models have it); "
                 f"{type(model).__name__} has none: use jacobian='exact'"
             )
         super().__init__(

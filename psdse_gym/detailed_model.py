@@ -46,6 +46,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import fields
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
 from psdse_gym.dynamics.detailed.inputs import EFDIN, PMIN
@@ -55,6 +56,7 @@ from psdse_gym.dynamics.detailed.machines.twoaxis import TWOAXIS
 from psdse_gym.dynamics.detailed.measurement import measure_frequency
 from psdse_gym.dynamics.detailed.registry import model_class
 from psdse_gym.dynamics.detailed.system import DetailedSystem
+from psdse_gym.dynamics.event_grid import simpson_average, steps_with_interval_nodes
 from psdse_gym.dynamics.state import state_error, wrap_angle
 from psdse_gym.errors import ConfigError
 from psdse_gym.measurements.config import FREQUENCY_KINDS
@@ -374,6 +376,31 @@ class DetailedSystemModel(StageSlots):
         probe = (x[:, None, :] + 1j * COMPLEX_STEP * np.eye(big_n)).reshape(-1, big_n)
         out = self._transition(probe, self._factors(stage, big_n)).reshape(b, big_n, big_n)
         return out.real[:, 0].copy(), np.swapaxes(out.imag, 1, 2) / COMPLEX_STEP
+
+    def f_jacobian_averaged(self, x: NDArray, stage: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(f(x), F)`` with F ``(B, N, N)`` the transition matrix of the interval-averaged Jacobian.
+
+        ``F = expm(A_bar T)``: ``A = d(dx/dt)/dx`` by complex step through one derivative
+        evaluation at the states the RK4 sub-steps pass at the report's start, middle and end,
+        ``A_bar`` their Simpson average, as in the swing model's `SystemModel.f_jacobian_averaged`
+        (the first term of the Magnus expansion of the exact linearization; the commutator term,
+        ``O(T^3)``, is left out). Three derivative evaluations on N complex rows and an N x N
+        matrix exponential, where `f_jacobian` takes ``4 x substeps_per_report`` evaluations on N
+        complex rows. Between the nodes it sees nothing: a limit that engages or releases inside
+        the report, and the projection back inside a non-windup limit after each sub-step, are
+        in `f_jacobian` and not here.
+        """
+        stage = self._stage_rows(x, stage)
+        b, big_n = x.shape
+        factors = self._factors(stage, 1)
+        nodes = steps_with_interval_nodes(
+            lambda s: rk4_step(self.system, s, self.dt_s, factors), x, self.substeps_per_report
+        )
+        probe = (np.stack(nodes, axis=1)[:, :, None, :] + 1j * COMPLEX_STEP * np.eye(big_n)).reshape(-1, big_n)
+        rates = self.system.derivative(probe, self._factors(stage, 3 * big_n)).reshape(b, 3, big_n, big_n)
+        a = np.swapaxes(rates.imag, -1, -2) / COMPLEX_STEP  # (B, node, N, N): d(dx/dt)/dx at each node
+        a_bar = simpson_average(a[:, 0], a[:, 1], a[:, 2])
+        return nodes[-1], scipy.linalg.expm(a_bar * self.report_interval_s)
 
     # ------------------------------------------------------- measurement
     def _mats(self, x: NDArray, stage: NDArray[np.int64]) -> MeasurementMatrices:

@@ -31,6 +31,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from psdse_gym.dynamics.event_grid import simpson_average, steps_with_interval_nodes
 from psdse_gym.dynamics.integrators import rk4_power_sensitivity, rk4_step, rk4_steps_jacobian
 from psdse_gym.dynamics.state import angle_slice, state_error, wrap_angle
 from psdse_gym.dynamics.swing import block_transition_jacobian, swing_jacobian_blocks
@@ -407,17 +408,9 @@ class SystemModel(StageSlots):
         `f_jacobian` costs ``substeps_per_report x 80 n^3``.
         """
         y, (e, pm, m, d), _ = self._per_episode(x, stage)
-        x_start = x_mid = x
-        for k in range(self.substeps_per_report):
-            if 2 * k == self.substeps_per_report:
-                x_mid = x
-            x_next = rk4_step(x, self.dt_s, y, e, pm, m, d)
-            if 2 * k + 1 == self.substeps_per_report:
-                x_mid = 0.5 * (x + x_next)
-            x = x_next
-        (j_0, c), (j_mid, _), (j_end, _) = (swing_jacobian_blocks(s, y, e, m, d) for s in (x_start, x_mid, x))
-        j_bar = (j_0 + 4.0 * j_mid + j_end) / 6.0
-        return x, block_transition_jacobian(j_bar, c, self.report_interval_s)
+        nodes = steps_with_interval_nodes(lambda s: rk4_step(s, self.dt_s, y, e, pm, m, d), x, self.substeps_per_report)
+        (j_0, c), (j_mid, _), (j_end, _) = (swing_jacobian_blocks(s, y, e, m, d) for s in nodes)
+        return nodes[-1], block_transition_jacobian(simpson_average(j_0, j_mid, j_end), c, self.report_interval_s)
 
     # ------------------------------------------------------- measurement
     def h(self, x: NDArray, stage: NDArray) -> NDArray[np.float64]:

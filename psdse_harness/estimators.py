@@ -57,6 +57,9 @@ TUNED_PROCESS_NOISE_STD = (1e-6, 0.03)
 #: Built-in estimators by CLI name: "module:Class" (resolved lazily) and constructor kwargs.
 ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "ekf": ("baselines.ekf:EKF", {}),
+    # F from the Jacobian averaged over the report (one matrix exponential): the real-time EKF of the
+    # detailed models and the large grids
+    "ekf-averaged": ("baselines.ekf:EKF", {"jacobian": "averaged"}),
     "ukf": ("baselines.ukf:UKF", {}),
     "ukf-symmetric": ("baselines.ukf:UKF", {"sigma_points": "symmetric"}),
     "ckf": ("baselines.ckf:CKF", {}),

@@ -7,7 +7,7 @@ Usage::
     python scripts/bench.py --only pf --repeats 50 --json runs/bench.json
     python scripts/bench.py --scaling       # 9 to ~2000 buses; plot in runs/bench/scaling.png
     python scripts/bench.py --detailed      # detailed dynamics: NPCC faults vs ANDES, accuracy, f(x) cost
-    python scripts/bench.py --only detailed-dse  # EKF and UKF reports on the 39-bus detailed model
+    python scripts/bench.py --only detailed-dse  # EKF (exact, averaged F), UKF reports on the 39-bus detailed model
 
 Each section is a function ``(BenchArgs) -> Table`` in its own module of ``benchmarks/``,
 registered in `SECTIONS`; add a new one by writing the module and registering it under a

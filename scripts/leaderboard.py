@@ -54,13 +54,15 @@ DETAILED_ESTIMATOR_MODELS = {"ekf-ui": ("unknown-input",)}
 #: stage telemetry. It runs one EKF per candidate (16 on Kundur, 75 on the detailed 39-bus system),
 #: so it is on no board by default: name it with --estimators where the candidates are few.
 ESTIMATOR_TASKS = {"imm": ("UnknownSwitching",)}
+#: Faster approximations of a filter on the board (the EKF's averaged Jacobian): on a board when named.
+OPT_IN_ESTIMATORS = ("ekf-averaged",)
 #: Estimators on the board: every built-in filter except the filterpy references (same numbers
-#: as native) and those limited to a detailed estimator model or to some tasks. Learned
+#: as native), the opt-in approximations and those limited to a detailed estimator model or to some tasks. Learned
 #: estimators need a checkpoint trained for the task; add them by name.
 DEFAULT_ESTIMATORS = tuple(
     name for name, (target, _) in ESTIMATORS.items()
     if not name.endswith("-filterpy") and not target.startswith("baselines.learned")
-    and name not in DETAILED_ESTIMATOR_MODELS and name not in ESTIMATOR_TASKS
+    and name not in DETAILED_ESTIMATOR_MODELS and name not in ESTIMATOR_TASKS and name not in OPT_IN_ESTIMATORS
 )
 #: Estimators on the detailed board: the model-based filters that take any model (the tuned-Q,
 #: adaptive and decentralized variants are built for the classical swing model), and the EKF with

@@ -9,6 +9,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import scipy.linalg
 
 import psdse_gym  # noqa: F401  (registers the ids)
 from psdse_gym.cases import load_case
@@ -38,6 +39,13 @@ JACOBIAN_RTOL = 1e-8
 #: Step of the fourth-order differences of the frequency rows (truncation h^4, rounding 1e-9 / h).
 FREQUENCY_FD_STEP = 3e-3
 SEED = 3
+#: The averaged Jacobian against its reference of central differences (their error, ~1e-9 of A,
+#: grows through the exponential by ||A T||).
+AVERAGED_FD_RTOL = 1e-6
+#: The averaged Jacobian against the exact one along an episode (Frobenius, relative): bounds of
+#: the median and the 90th percentile of its reports (measured on the Kundur episode of the test:
+#: 1.6e-5 and 2.8e-5; its worst report 0.25).
+AVERAGED_MEDIAN_RTOL, AVERAGED_P90_RTOL = 1e-4, 1e-3
 
 
 def _env(env_id: str, choice: str, options=None, **kwargs):
@@ -78,6 +86,42 @@ def test_jacobians_equal_central_differences(env_id, choice):
     assert np.abs(jac_h - fd_h).max() <= JACOBIAN_RTOL * np.abs(jac_h).max()
     np.testing.assert_allclose(fx, model.f(x, stage), rtol=0, atol=1e-13)
     assert np.abs(jac_f).max() > 1 and np.abs(jac_h).max() > 0.1  # not vacuous
+
+
+@pytest.mark.parametrize("choice", ["exact", "unknown-input"])
+def test_the_averaged_jacobian_is_the_exponential_of_the_rate_jacobians_simpson_mean(choice):
+    # The reference: the sub-steps taken one by one, the rate Jacobians at the report's start,
+    # middle and end by central differences of the derivative, and scipy's expm of their mean.
+    model, x, stage = _perturbed(_env("psdse_gym/Kundur-Clean-v1", choice))
+    factors = model._factors(stage, 1)
+    states = [x]
+    for _ in range(model.substeps_per_report):
+        states.append(rk4_step(model.system, states[-1], model.dt_s, factors))
+    nodes = (states[0], states[model.substeps_per_report // 2], states[-1])
+    rate_jacobians = [_central(lambda z: model.system.derivative(z, factors), node)[0] for node in nodes]
+    mean_rate_jacobian = (rate_jacobians[0] + 4 * rate_jacobians[1] + rate_jacobians[2]) / 6
+    expected = scipy.linalg.expm(mean_rate_jacobian * model.report_interval_s)
+    fx, averaged = model.f_jacobian_averaged(x, stage)
+    np.testing.assert_array_equal(fx, model.f(x, stage))
+    assert np.abs(averaged[0] - expected).max() <= AVERAGED_FD_RTOL * np.abs(expected).max()
+
+
+def test_the_averaged_jacobian_is_near_the_exact_one_along_an_episode():
+    # Report by report along Kundur's true trajectory through a fault and its clearing: mostly
+    # far closer than its O(T^3) bound, but not everywhere (a limit that engages inside a report).
+    env = _env("psdse_gym/Kundur-Clean-v1", "exact")
+    engine = env.engine
+    model, x, stage = engine._model_stages, engine.x_true[0], engine.true_stage[0]
+    assert len(np.unique(stage)) == 3
+    differences = []
+    for k in range(0, engine.n_reports, 2):
+        fx, exact = model.f_jacobian(x[k : k + 1], stage[k : k + 1])
+        fx_avg, averaged = model.f_jacobian_averaged(x[k : k + 1], stage[k : k + 1])
+        np.testing.assert_allclose(fx_avg, fx, rtol=0, atol=1e-13)  # f's real path and the complex one's real part
+        differences.append(np.linalg.norm(averaged - exact) / np.linalg.norm(exact))
+    print(np.median(differences), np.quantile(differences, 0.9), max(differences))
+    assert np.median(differences) < AVERAGED_MEDIAN_RTOL and np.quantile(differences, 0.9) < AVERAGED_P90_RTOL
+    assert min(differences) > 0.0  # an approximation: a copy of the exact one would pass the bounds
 
 
 def _central4(fun, x, eps):

@@ -40,6 +40,31 @@ def rk4(f: Callable[[NDArray], NDArray], x: NDArray, h: float | NDArray) -> NDAr
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def steps_with_interval_nodes(
+    step: Callable[[NDArray], NDArray], x: NDArray, n_steps: int
+) -> tuple[NDArray, NDArray, NDArray]:
+    """``n_steps`` applications of ``step`` from ``x``, and the states at the interval's start,
+    middle and end, ``(x_0, x_mid, x_T)`` (the nodes of Simpson's rule; the last is the result).
+
+    ``x_mid`` is the state after ``n_steps / 2`` steps; for an odd count, the mean of the two
+    states around the middle. The interval-averaged Jacobians (`simpson_average`) are taken there.
+    """
+    x_start = x_mid = x
+    for k in range(n_steps):
+        if 2 * k == n_steps:
+            x_mid = x
+        x_next = step(x)
+        if 2 * k + 1 == n_steps:
+            x_mid = 0.5 * (x + x_next)
+        x = x_next
+    return x_start, x_mid, x
+
+
+def simpson_average(a_start: NDArray, a_mid: NDArray, a_end: NDArray) -> NDArray:
+    """Simpson's rule for the mean of a quantity over an interval from its values at the three nodes."""
+    return (a_start + 4.0 * a_mid + a_end) / 6.0
+
+
 def next_switch_time(t_switch_s: NDArray[np.float64], stage: NDArray[np.int64]) -> NDArray[np.float64]:
     """Time of the next stage change after ``stage`` for each episode (inf if none).
 

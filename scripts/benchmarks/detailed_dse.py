@@ -1,6 +1,7 @@
-"""Bench section ``detailed-dse``: one EKF and one UKF report on the 39-bus detailed system (the
-exact estimator model: 10 GENROU machines, 9 exciters and governors, 123 states) at batch 1 and
-batch 64, against the real-time budget of one report at 60 reports/s."""
+"""Bench section ``detailed-dse``: one EKF (exact and interval-averaged transition Jacobian) and one
+UKF report on the 39-bus detailed system (the exact estimator model: 10 GENROU machines, 9 exciters
+and governors, 123 states) at batch 1 and batch 64, against the real-time budget of one report at
+60 reports/s."""
 
 from __future__ import annotations
 
@@ -15,13 +16,15 @@ _BUDGET_MS = 1000.0 / 60.0
 _FULL = ("psdse_gym/NewEngland39Detailed-Clean-v1", (1, 64))
 _QUICK = ("psdse_gym/Kundur-Clean-v1", (1, 8))
 _SEED = 21
+#: (label, estimator class, its keyword arguments); the label names the row.
+_ESTIMATORS = (("EKF", EKF, {}), ("EKF (averaged F)", EKF, {"jacobian": "averaged"}), ("UKF", UKF, {}))
 
 
-def _report_ms(env_id: str, cls, batch: int, repeats: int) -> tuple[float, int]:
+def _report_ms(env_id: str, cls, kwargs: dict, batch: int, repeats: int) -> tuple[float, int]:
     """Median ms of one ``estimate`` call (predict over a report and update) on ``batch`` episodes."""
     envs = gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point", episode_length_s=0.5)
     obs, info = envs.reset(seed=_SEED)
-    estimator = cls.from_env(envs)
+    estimator = cls.from_env(envs, **kwargs)
     estimator.reset(obs, info)
     obs, *_ = envs.step(estimator.estimate(obs))
     return 1e3 * median_time_s(lambda: estimator.estimate(obs), repeats), envs.unwrapped.model.n_states
@@ -34,23 +37,40 @@ def bench_detailed_dse(args: BenchArgs) -> Table:
         f"{_BUDGET_MS:.1f} ms (60 reports/s)",
         ["estimator", "batch", "states", "ms / report (batched call)", "ms / episode-report", "real time"],
     )
-    for cls in (EKF, UKF):
+    for label, cls, kwargs in _ESTIMATORS:
         for batch in batches:
             repeats = max(3, args.repeats // 4) if batch > 1 else max(5, args.repeats // 2)
-            ms, n_states = _report_ms(env_id, cls, batch, repeats)
+            ms, n_states = _report_ms(env_id, cls, kwargs, batch, repeats)
             per_episode = ms / batch
-            table.rows.append([cls.__name__, batch, n_states, ms, per_episode, yes(per_episode <= _BUDGET_MS)])
+            table.rows.append([label, batch, n_states, ms, per_episode, yes(per_episode <= _BUDGET_MS)])
     table.notes.append(
         "where the time goes: f is 32 RK4 derivative evaluations per report (8 sub-steps), each a network solve "
         "and every machine and control model; the EKF's F runs f on N complex copies of each state (complex step, "
-        "N = the states), the UKF runs f on its 2N + 1 sigma points"
+        "N = the states); the averaged F runs f once and one derivative evaluation on 3N complex copies (the "
+        "states at the report's start, middle and end) and an N x N matrix exponential; the UKF runs f on its "
+        "2N + 1 sigma points"
     )
     for name, batch, n_states, _ms, per_episode, _ in table.rows:
         if per_episode > _BUDGET_MS:
-            rows = n_states if name == "EKF" else 2 * n_states + 1
-            table.notes.append(
-                f"missed: {name} at batch {batch}, {per_episode:.1f} ms per episode-report: {batch} x {rows} rows "
-                "through 32 derivative evaluations; a hand-written Jacobian per model (the EKF) or a compiled "
-                "derivative (both) is what would bring it under the budget"
-            )
+            why = _why(name, batch, n_states)
+            table.notes.append(f"missed: {name} at batch {batch}, {per_episode:.1f} ms per episode-report: {why}")
     return table
+
+
+def _why(name: str, batch: int, n_states: int) -> str:
+    """Where an estimator's report goes over the budget, and what would bring it under."""
+    if name == "UKF":
+        return (
+            f"{batch} x {2 * n_states + 1} sigma points through 32 derivative evaluations; a compiled derivative "
+            "is what would bring it under the budget"
+        )
+    if name == "EKF":
+        return (
+            f"{batch} x {n_states} complex rows through 32 derivative evaluations; the averaged F or a "
+            "hand-written Jacobian per model is what would bring it under the budget"
+        )
+    return (
+        f"f on {batch} rows, one derivative evaluation on {batch} x {3 * n_states} complex rows and "
+        f"{batch} {n_states} x {n_states} matrix exponentials; at batch 1 it is numpy call overhead (a compiled "
+        "derivative would remove it), at larger batches the per-row work of the derivative"
+    )

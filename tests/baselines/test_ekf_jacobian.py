@@ -1,5 +1,6 @@
 """EKF with the averaged (once-per-report, block) transition Jacobian against the exact RK4
-one: the same estimates, RMSE and NEES on seeded 39-bus episodes, and the refusals."""
+one: the same estimates, RMSE and NEES on seeded 39-bus episodes, the same estimates on a
+detailed model, and the refusals."""
 
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ from psdse_gym.metrics import angle_and_speed_rmse, nees
 #: Relative change of each episode's angle RMSE, speed RMSE and mean NEES (measured: < 4e-5).
 METRIC_RTOL = 2e-4
 EPISODE_SEED, EPISODE_BATCH = 21, 3
+#: On the detailed model: the averaged EKF's estimates from the exact one's, RMS, as a share of
+#: the exact one's RMS error against the truth (measured: 0.004).
+DETAILED_ESTIMATE_SHARE = 0.01
 
 
 @pytest.mark.parametrize("env_id", ["psdse_gym/NewEngland39-v1", "psdse_gym/NewEngland39-Paper-v1"])
@@ -37,3 +41,17 @@ def test_averaged_jacobian_needs_the_swing_model():
         EKF(model, jacobian="averaged")
     with pytest.raises(EstimatorError, match="jacobian must be one of"):
         EKF(model, jacobian="pade")
+
+
+def test_averaged_jacobian_gives_the_exact_jacobians_estimates_on_the_detailed_model():
+    # Kundur's exact model (GENROU machines, exciters, governors; 52 states) through each
+    # episode's fault and its clearing: the two EKFs' estimates differ by a small share of their
+    # error against the truth (the averaged F errs where a limit engages inside a report).
+    model, observations, truth = env_episode(
+        "psdse_gym/Kundur-Clean-v1", EPISODE_SEED, SHORT_REPORTS, num_envs=EPISODE_BATCH, episode_length_s=2.0
+    )
+    x_exact, _ = run_estimator(EKF(model), observations)
+    x_averaged, _ = run_estimator(EKF(model, jacobian="averaged"), observations)
+    error = np.sqrt(np.mean((x_exact - truth) ** 2))
+    difference = np.sqrt(np.mean((x_averaged - x_exact) ** 2))
+    assert 0.0 < difference < DETAILED_ESTIMATE_SHARE * error

@@ -93,3 +93,17 @@ def test_the_hot_path_ratios_come_with_their_measured_floors(bench, section):
         assert table.rows[k][2] == "" or table.rows[k][3] in ("yes", "NO")
         floor = table.rows[k + 1]
         assert str(floor[0]).startswith("floor:") and "at most" in floor[1], f"{labels[k]} has no floor after it"
+
+
+@pytest.mark.slow
+def test_the_detailed_dse_section_says_why_each_estimator_misses_the_budget(bench):
+    # Every estimator at every batch has a row; a row over the 60-reports/s budget has its note.
+    bench, _ = bench
+    table = bench.SECTIONS["detailed-dse"](bench.parse_args(["--only", "detailed-dse", "--quick", "--repeats", "1"]))
+    assert [(row[0], row[1]) for row in table.rows] == [
+        (label, batch) for label in ("EKF", "EKF (averaged F)", "UKF") for batch in (1, 8)
+    ]
+    for label, batch, n_states, ms, per_episode, real_time in table.rows:
+        assert n_states == 52 and 0.0 < per_episode <= ms
+        missed = [note for note in table.notes if note.startswith(f"missed: {label} at batch {batch},")]
+        assert (real_time == "NO") == bool(missed), (label, batch, real_time, missed)
