@@ -418,7 +418,8 @@ def summary_markdown(cells: dict[str, dict[str, tuple[dict[str, float], list[int
     """The every-cell tables (one per `TABLES` metric) of a page's parts, between `SUMMARY_BEGIN` and `SUMMARY_END`."""
     columns = sorted(cells, key=_column_order)
     seen = list(dict.fromkeys(name for column in columns for name in cells[column]))
-    estimators = [e for e in DETAILED_ESTIMATORS if e in seen] + [e for e in seen if e not in DETAILED_ESTIMATORS]
+    # the built-ins in the registry's order (each variant beside its filter), then the others as met
+    estimators = [e for e in ESTIMATORS if e in seen] + [e for e in seen if e not in ESTIMATORS]
     lines = [
         SUMMARY_BEGIN, "", "## Every cell", "",
         f"Written by `{command}` from the CSV files of the parts below: one row per task and estimator model, "
