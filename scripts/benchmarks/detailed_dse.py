@@ -39,7 +39,8 @@ def bench_detailed_dse(args: BenchArgs) -> Table:
     )
     for label, cls, kwargs in _ESTIMATORS:
         for batch in batches:
-            repeats = max(3, args.repeats // 4) if batch > 1 else max(5, args.repeats // 2)
+            # batch 1 is a few tens of ms a call and the most exposed to a shared machine: more repeats
+            repeats = max(3, args.repeats // 4) if batch > 1 else max(15, args.repeats)
             ms, n_states = _report_ms(env_id, cls, kwargs, batch, repeats)
             per_episode = ms / batch
             table.rows.append([label, batch, n_states, ms, per_episode, yes(per_episode <= _BUDGET_MS)])
