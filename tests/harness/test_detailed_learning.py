@@ -125,6 +125,7 @@ BOARD_CHECKPOINTS = [
     ("kundur", 10, "kalmannet", "kalmannet-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1"),
     ("kundur", 11, "gru", "gru-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1"),
     ("kundur", 13, "kalmannet", "kalmannet-Kundur-BadData-v1-2s.pt", "psdse_gym/Kundur-BadData-v1"),
+    ("kundur", 14, "kalmannet", "kalmannet-Kundur-UnknownSwitching-v1-2s.pt", "psdse_gym/Kundur-UnknownSwitching-v1"),
     ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
     ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
 ]
