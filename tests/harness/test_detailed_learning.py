@@ -126,6 +126,10 @@ BOARD_CHECKPOINTS = [
     ("kundur", 11, "gru", "gru-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1"),
     ("kundur", 13, "kalmannet", "kalmannet-Kundur-BadData-v1-2s.pt", "psdse_gym/Kundur-BadData-v1"),
     ("kundur", 14, "kalmannet", "kalmannet-Kundur-UnknownSwitching-v1-2s.pt", "psdse_gym/Kundur-UnknownSwitching-v1"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-LowRate-v1-2s.pt", "psdse_gym/Kundur-LowRate-v1"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Sparse-v1-2s.pt", "psdse_gym/Kundur-Sparse-v1"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Dropout-v1-2s.pt", "psdse_gym/Kundur-Dropout-v1"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-HeavyTail-v1-2s.pt", "psdse_gym/Kundur-HeavyTail-v1"),
     ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
     ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
 ]
@@ -146,7 +150,7 @@ def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, 
 
     folder = Path(__file__).resolve().parents[2] / "docs" / "leaderboard-detailed" / page
     with open(folder / f"leaderboard-{part}.csv", newline="") as handle:
-        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind]
+        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind and r["task"] == f"{env_id} [exact]"]
     estimator = {"gru": GRUEstimator, "kalmannet": KalmanNetEstimator}[kind]
     path = folder / checkpoint
     result = evaluate(env_id, {kind: lambda env: estimator.from_env(env, checkpoint=path)}, episodes=20, seed=10_000,
