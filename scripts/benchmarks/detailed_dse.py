@@ -16,8 +16,17 @@ _BUDGET_MS = 1000.0 / 60.0
 _FULL = ("psdse_gym/NewEngland39Detailed-Clean-v1", (1, 64))
 _QUICK = ("psdse_gym/Kundur-Clean-v1", (1, 8))
 _SEED = 21
-#: (label, estimator class, its keyword arguments); the label names the row.
-_ESTIMATORS = (("EKF", EKF, {}), ("EKF (averaged F)", EKF, {"jacobian": "averaged"}), ("UKF", UKF, {}))
+#: (label, estimator class, its keyword arguments, why a report of it misses the budget: a template
+#: of the batch ``b`` and the states ``n``); the label names the row.
+_ESTIMATORS = (
+    ("EKF", EKF, {}, "{b} x {n} complex rows through 32 derivative evaluations; the averaged F or a hand-written "
+     "Jacobian per model is what would bring it under the budget"),
+    ("EKF (averaged F)", EKF, {"jacobian": "averaged"}, "f on {b} rows, one derivative evaluation on {b} x {n3} "
+     "complex rows and {b} {n} x {n} matrix exponentials; at batch 1 it is numpy call overhead (a compiled "
+     "derivative would remove it), at larger batches the per-row work of the derivative"),
+    ("UKF", UKF, {}, "{b} x {sigmas} sigma points through 32 derivative evaluations; a compiled derivative is what "
+     "would bring it under the budget"),
+)
 
 
 def _report_ms(env_id: str, cls, kwargs: dict, batch: int, repeats: int) -> tuple[float, int]:
@@ -37,13 +46,17 @@ def bench_detailed_dse(args: BenchArgs) -> Table:
         f"{_BUDGET_MS:.1f} ms (60 reports/s)",
         ["estimator", "batch", "states", "ms / report (batched call)", "ms / episode-report", "real time"],
     )
-    for label, cls, kwargs in _ESTIMATORS:
+    missed = []  # a note per row over the budget, after the note on where the time goes
+    for label, cls, kwargs, why in _ESTIMATORS:
         for batch in batches:
             # batch 1 is a few tens of ms a call and the most exposed to a shared machine: more repeats
             repeats = max(3, args.repeats // 4) if batch > 1 else max(15, args.repeats)
             ms, n_states = _report_ms(env_id, cls, kwargs, batch, repeats)
             per_episode = ms / batch
             table.rows.append([label, batch, n_states, ms, per_episode, yes(per_episode <= _BUDGET_MS)])
+            if per_episode > _BUDGET_MS:
+                reason = why.format(b=batch, n=n_states, n3=3 * n_states, sigmas=2 * n_states + 1)
+                missed.append(f"missed: {label} at batch {batch}, {per_episode:.1f} ms per episode-report: {reason}")
     table.notes.append(
         "where the time goes: f is 32 RK4 derivative evaluations per report (8 sub-steps), each a network solve "
         "and every machine and control model; the EKF's F runs f on N complex copies of each state (complex step, "
@@ -51,27 +64,6 @@ def bench_detailed_dse(args: BenchArgs) -> Table:
         "states at the report's start, middle and end) and an N x N matrix exponential; the UKF runs f on its "
         "2N + 1 sigma points"
     )
-    for name, batch, n_states, _ms, per_episode, _ in table.rows:
-        if per_episode > _BUDGET_MS:
-            why = _why(name, batch, n_states)
-            table.notes.append(f"missed: {name} at batch {batch}, {per_episode:.1f} ms per episode-report: {why}")
+    table.notes.extend(missed)
     return table
 
-
-def _why(name: str, batch: int, n_states: int) -> str:
-    """Where an estimator's report goes over the budget, and what would bring it under."""
-    if name == "UKF":
-        return (
-            f"{batch} x {2 * n_states + 1} sigma points through 32 derivative evaluations; a compiled derivative "
-            "is what would bring it under the budget"
-        )
-    if name == "EKF":
-        return (
-            f"{batch} x {n_states} complex rows through 32 derivative evaluations; the averaged F or a "
-            "hand-written Jacobian per model is what would bring it under the budget"
-        )
-    return (
-        f"f on {batch} rows, one derivative evaluation on {batch} x {3 * n_states} complex rows and "
-        f"{batch} {n_states} x {n_states} matrix exponentials; at batch 1 it is numpy call overhead (a compiled "
-        "derivative would remove it), at larger batches the per-row work of the derivative"
-    )
