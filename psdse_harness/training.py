@@ -59,7 +59,7 @@ from psdse_harness.datasets import EpisodeDataset
 from psdse_gym.envs.registration import NON_ENV_KWARGS, canonical_env_kwargs, is_detailed, registered_kwargs
 from baselines.learned.gru import GRUNet
 from baselines.learned.kalmannet import KalmanNetNet
-from baselines.learned.numpy_model import NumpyModel
+from baselines.learned.numpy_model import MODEL_GRADIENTS, NumpyModel
 from baselines.learned.torch_model import DTYPE, TorchSystemModel, wrap_angle
 from psdse_gym.model import ModelStructure
 
@@ -117,6 +117,10 @@ class TrainConfig:
     """Training episodes whose EKF gains initialize the KalmanNet output (0: no EKF warm start)."""
     nll_weight: float = 1.0
     """Weight of the covariance head's Gaussian NLL (per state dimension) beside the scaled MSE."""
+    model_gradient: str = "none"
+    """KalmanNet on a detailed env: whether the gradient passes through the numpy model's f and h,
+    and with which Jacobian of f (`baselines.learned.numpy_model.MODEL_GRADIENTS`). A classical
+    env's torch model always passes it."""
 
     def __post_init__(self) -> None:
         choice("model", self.model, tuple(sorted(DEFAULT_HIDDEN)), TrainingError)
@@ -129,6 +133,13 @@ class TrainConfig:
         if not isinstance(self.env_kwargs, dict):
             raise TrainingError(f"env_kwargs must be a dict, got {type(self.env_kwargs).__name__}")
         real("nll_weight", self.nll_weight, TrainingError, low=0.0)
+        choice("model_gradient", self.model_gradient, MODEL_GRADIENTS, TrainingError)
+        if self.model_gradient != "none" and not (self.model == "kalmannet" and is_detailed(self.env_id)):
+            why = "has no model to pass it through" if self.model == "gru" else "passes it through its torch model"
+            raise TrainingError(
+                f"model_gradient={self.model_gradient!r} applies to KalmanNet on a detailed env (the numpy model's "
+                f"f and h); {self.model} on {self.env_id} {why}"
+            )
 
     @property
     def hidden(self) -> int:
@@ -138,10 +149,10 @@ class TrainConfig:
         return asdict(self)
 
 
-def batch_tensors(data: EpisodeDataset, template: Any = None) -> dict[str, Any]:
+def batch_tensors(data: EpisodeDataset, template: Any = None, model_gradient: str = "none") -> dict[str, Any]:
     """The dataset as torch tensors, with its model: a `TorchSystemModel` of a classical env's
     episodes; a `NumpyModel` of a detailed env's, on ``template``'s system (`detailed_template`;
-    None: no model, which the GRU does not need)."""
+    None: no model, which the GRU does not need), passing the gradient as ``model_gradient`` says."""
     structure = ModelStructure.from_dict(data.structure)
     if not structure.state_kinds:
         model: Any = TorchSystemModel(structure, data.model)
@@ -149,7 +160,7 @@ def batch_tensors(data: EpisodeDataset, template: Any = None) -> dict[str, Any]:
         if template.structure != structure:
             raise TrainingError("the dataset's model structure differs from its env's made with the same kwargs today "
                                 "(a dataset from another version of the env)")
-        model = NumpyModel(template.with_episode_arrays(data.model))
+        model = NumpyModel(template.with_episode_arrays(data.model), model_gradient)
     else:
         model = None
     return {
@@ -283,8 +294,8 @@ class Trainer:
         template = None
         if config.model == "kalmannet" and is_detailed(config.env_id):
             template = detailed_template(config.env_id, config.env_kwargs)
-        self.train = batch_tensors(train, template)
-        self.validation = batch_tensors(validation, template)
+        self.train = batch_tensors(train, template, config.model_gradient)
+        self.validation = batch_tensors(validation, template, config.model_gradient)
         train_seeds = range(int(train.seeds[0]), int(train.seeds[-1]) + 1)
         self.network = network if network is not None else new_network(config, self.train, train_seeds)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr)

@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 
 from baselines.learned.checkpoint import CheckpointError, check_trained_env, load_checkpoint
+from baselines.learned.numpy_model import MODEL_GRADIENTS
 from psdse_gym.atomic import atomic_open, write_atomic
 from psdse_gym.envs.registration import canonical_env_kwargs, registered_kwargs
 from psdse_harness import cli
@@ -55,6 +56,9 @@ class Args:
     hidden_size: int = field(default=0, metadata={"help": "hidden width (0: 128 for gru, 64 for kalmannet)"})
     tbptt_steps: int = field(default=60, metadata={"help": "reports per truncated-BPTT window (kalmannet)"})
     nll_weight: float = field(default=1.0, metadata={"help": "weight of the covariance head's NLL in the loss"})
+    model_gradient: str = field(default="none", metadata={
+        "help": "kalmannet on a detailed env: back-propagate through the numpy model's f and h with this Jacobian of f",
+        "choices": list(MODEL_GRADIENTS)})
     env_kwargs: str = field(default="{}", metadata={"help": "extra env kwargs as JSON, e.g. {\"episode_length_s\": 1}"})
     name: str = field(default="", metadata={"help": "run name (default: model-env-episodes-seed)"})
     out_dir: str = field(default="runs", metadata={"help": "folder of the runs"})
@@ -196,7 +200,7 @@ def run_training(args: Args, argv: list[str]) -> int:
             model=args.model, env_id=args.env, env_kwargs=env_kwargs, episodes=args.episodes,
             validation_episodes=args.validation_episodes, epochs=args.epochs, seed=args.seed,
             batch_size=args.batch_size, lr=args.lr, hidden_size=args.hidden_size, tbptt_steps=args.tbptt_steps,
-            nll_weight=args.nll_weight,
+            nll_weight=args.nll_weight, model_gradient=args.model_gradient,
         )
         trainer = Trainer(config, train, validation)
         start_epoch, history = 1, []

@@ -26,9 +26,11 @@ and the PMU sigmas make the network's output a dimensionless gain of order 0.1-1
 
 The model. On the classical envs f and h are `TorchSystemModel` (the swing model in torch) and
 training back-propagates through them. On the detailed envs they are the numpy model's own,
-through `baselines.learned.numpy_model.NumpyModel`, outside autograd: each gain is trained on
-the posterior error of its report given the prior the filter reached (that module says why
-this is the Kalman gain's own criterion, and what back-propagating through f would cost).
+through `baselines.learned.numpy_model.NumpyModel`: by default outside autograd, so that each
+gain is trained on the posterior error of its report given the prior the filter reached (that
+module says why this is the Kalman gain's own criterion), or, with
+`psdse_harness.training.TrainConfig.model_gradient`, with the gradient passed through f and h
+by the model's Jacobians.
 The state is the estimator model's whole state (N entries, ``2n`` on the classical model).
 
 Covariance. The error covariance of x^+_k comes from a learned Gaussian head on the gain

@@ -117,6 +117,84 @@ def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_
     envs.close()
 
 
+
+@pytest.mark.parametrize("gradient", ["exact", "averaged"])
+def test_the_numpy_models_gradient_through_f_and_h_is_their_jacobians_vector_product(gradient):
+    """With ``gradient``, f and h pass ``g^T F`` and ``g^T H``: against central differences of
+    the numpy f and h along random directions (exact: to the differences' own error, measured
+    1e-8 of the largest slope; averaged: to the averaged Jacobian's, measured 3e-5); without one, and
+    under ``no_grad``, nothing is differentiated (the plain numpy call, bit for bit)."""
+    torch = pytest.importorskip("torch")
+    import gymnasium as gym
+
+    from baselines.learned.numpy_model import NumpyModel
+    from psdse_gym.errors import ConfigError
+
+    envs = gym.make_vec(ENV, num_envs=2, vectorization_mode="vector_entry_point", **KWARGS)
+    envs.reset(seed=3)
+    live = envs.unwrapped.model
+    bridge = NumpyModel(live, gradient)
+    stage = torch.zeros(2, dtype=torch.long)
+    rng = np.random.default_rng(0)
+    x0 = np.array(live.prior_mean) + 1e-3 * rng.standard_normal(live.prior_mean.shape)
+    x = torch.as_tensor(x0).requires_grad_()
+    g_f = rng.standard_normal(live.n_states)
+    g_h = rng.standard_normal(live.n_channels)
+    fx, hx = bridge.f(x, stage), bridge.h(x, stage)
+    np.testing.assert_array_equal(fx.detach().numpy(), live.f(x0, np.zeros(2, dtype=int)))
+    np.testing.assert_array_equal(hx.detach().numpy(), live.h(x0, np.zeros(2, dtype=int)))
+    ((fx * torch.as_tensor(g_f)).sum() + (hx * torch.as_tensor(g_h)).sum()).backward()
+    tolerance = 1e-7 if gradient == "exact" else 2e-4
+    for _ in range(3):
+        d = rng.standard_normal(x0.shape)
+        d /= np.linalg.norm(d)
+        eps = 1e-6
+        plus, minus = x0 + eps * d, x0 - eps * d
+        st = np.zeros(2, dtype=int)
+        d_f = live.f(plus, st) - live.f(minus, st)
+        d_h = live.residual_z(live.h(plus, st), live.h(minus, st))
+        slope = (d_f @ g_f + d_h @ g_h) / (2 * eps)  # (B,)
+        product = (x.grad.numpy() * d).sum(axis=-1)
+        np.testing.assert_allclose(product, slope, rtol=0, atol=tolerance * np.abs(slope).max())
+    with torch.no_grad():
+        assert not bridge.f(x, stage).requires_grad
+    assert not NumpyModel(live).f(x, stage).requires_grad
+    assert bridge.index(torch.tensor([1])).gradient == gradient
+    with pytest.raises(ConfigError, match="gradient"):
+        NumpyModel(live, "finite-difference")
+    envs.close()
+
+
+def test_a_kalmannet_trained_with_the_gradient_through_the_model_passes_it_back_across_reports(detailed_data):
+    """``model_gradient``: the loss of a window's last report reaches the gain of its first one
+    only through f (the gain's GRU state also carries it; with f's gradient the share that
+    passes the prior must differ); a configuration it does not apply to is refused, naming it."""
+    torch = pytest.importorskip("torch")
+    from psdse_harness.training import Trainer, TrainConfig, TrainingError
+
+    grads = {}
+    for gradient in ("none", "averaged"):
+        config = TrainConfig(model="kalmannet", env_id=ENV, env_kwargs=dict(KWARGS), episodes=len(TRAIN),
+                             validation_episodes=len(VALIDATION), epochs=1, hidden_size=8, gain_init_episodes=0,
+                             model_gradient=gradient)
+        torch.manual_seed(0)
+        trainer = Trainer(config, *detailed_data)
+        net, tensors, rows = trainer.network, trainer.train, torch.arange(2)
+        model, prior = tensors["model"].index(rows), tensors["prior_mean"][rows]
+        z, mask, stage = tensors["z"][rows, :4], tensors["mask"][rows, :4], tensors["stage"][rows, :4]
+        carry = net.initial_carry(prior)
+        xs, _, _, _ = net.run(model, carry, z, mask, stage, stage[:, 0], prior)
+        xs[:, -1].pow(2).sum().backward()
+        grads[gradient] = torch.cat([p.grad.reshape(-1) for p in net.parameters() if p.grad is not None])
+    assert torch.isfinite(grads["averaged"]).all()
+    assert not torch.allclose(grads["none"], grads["averaged"])
+    with pytest.raises(TrainingError, match="model_gradient='averaged' applies to KalmanNet on a detailed env"):
+        TrainConfig(model="gru", env_id=ENV, model_gradient="averaged")
+    with pytest.raises(TrainingError, match="torch model"):
+        TrainConfig(model="kalmannet", env_id="psdse_gym/WSCC9-v1", model_gradient="exact")
+    with pytest.raises(TrainingError, match="model_gradient must be one of"):
+        TrainConfig(model="kalmannet", env_id=ENV, model_gradient="yes")
+
 #: The detailed boards' learned checkpoints: (page folder, part, estimator, checkpoint file, env id).
 NE39 = "psdse_gym/NewEngland39Detailed-Clean-v1"
 BOARD_CHECKPOINTS = [
