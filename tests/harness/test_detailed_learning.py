@@ -195,27 +195,32 @@ def test_a_kalmannet_trained_with_the_gradient_through_the_model_passes_it_back_
     with pytest.raises(TrainingError, match="model_gradient must be one of"):
         TrainConfig(model="kalmannet", env_id=ENV, model_gradient="yes")
 
-#: The detailed boards' learned checkpoints: (page folder, part, estimator, checkpoint file, env id).
+#: The detailed boards' learned checkpoints: (page folder, part, estimator, checkpoint file, env id,
+#: estimator model).
 NE39 = "psdse_gym/NewEngland39Detailed-Clean-v1"
 BOARD_CHECKPOINTS = [
-    ("kundur", 8, "gru", "gru-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1"),
-    ("kundur", 9, "kalmannet", "kalmannet-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1"),
-    ("kundur", 10, "kalmannet", "kalmannet-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1"),
-    ("kundur", 11, "gru", "gru-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1"),
-    ("kundur", 13, "kalmannet", "kalmannet-Kundur-BadData-v1-2s.pt", "psdse_gym/Kundur-BadData-v1"),
-    ("kundur", 14, "kalmannet", "kalmannet-Kundur-UnknownSwitching-v1-2s.pt", "psdse_gym/Kundur-UnknownSwitching-v1"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-LowRate-v1-2s.pt", "psdse_gym/Kundur-LowRate-v1"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Sparse-v1-2s.pt", "psdse_gym/Kundur-Sparse-v1"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Dropout-v1-2s.pt", "psdse_gym/Kundur-Dropout-v1"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-HeavyTail-v1-2s.pt", "psdse_gym/Kundur-HeavyTail-v1"),
-    ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
-    ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39),
+    ("kundur", 8, "gru", "gru-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1", "exact"),
+    ("kundur", 9, "kalmannet", "kalmannet-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1", "exact"),
+    ("kundur", 10, "kalmannet", "kalmannet-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1", "exact"),
+    ("kundur", 11, "gru", "gru-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1", "exact"),
+    ("kundur", 13, "kalmannet", "kalmannet-Kundur-BadData-v1-2s.pt", "psdse_gym/Kundur-BadData-v1", "exact"),
+    ("kundur", 14, "kalmannet", "kalmannet-Kundur-UnknownSwitching-v1-2s.pt", "psdse_gym/Kundur-UnknownSwitching-v1",
+     "exact"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-LowRate-v1-2s.pt", "psdse_gym/Kundur-LowRate-v1", "exact"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Sparse-v1-2s.pt", "psdse_gym/Kundur-Sparse-v1", "exact"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Dropout-v1-2s.pt", "psdse_gym/Kundur-Dropout-v1", "exact"),
+    ("kundur", 15, "kalmannet", "kalmannet-Kundur-HeavyTail-v1-2s.pt", "psdse_gym/Kundur-HeavyTail-v1", "exact"),
+    ("kundur", 16, "kalmannet", "kalmannet-Kundur-Clean-v1-unknown-input-2s.pt", "psdse_gym/Kundur-Clean-v1",
+     "unknown-input"),
+    ("kundur", 16, "kalmannet", "kalmannet-Kundur-Clean-v1-two-axis-2s.pt", "psdse_gym/Kundur-Clean-v1", "two-axis"),
+    ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39, "exact"),
+    ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39, "exact"),
 ]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page, part, kind, checkpoint, env_id", BOARD_CHECKPOINTS)
-def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, checkpoint, env_id):
+@pytest.mark.parametrize("page, part, kind, checkpoint, env_id, estimator_model", BOARD_CHECKPOINTS)
+def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, checkpoint, env_id, estimator_model):
     """The checkpoint beside a detailed board's page, run by the harness on the board's 20 episodes,
     gives the part's δ and Δω RMSE and NLL (the board's command, without the board)."""
     pytest.importorskip("torch")
@@ -228,11 +233,12 @@ def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, 
 
     folder = Path(__file__).resolve().parents[2] / "docs" / "leaderboard-detailed" / page
     with open(folder / f"leaderboard-{part}.csv", newline="") as handle:
-        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind and r["task"] == f"{env_id} [exact]"]
+        task = f"{env_id} [{estimator_model}]"
+        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind and r["task"] == task]
     estimator = {"gru": GRUEstimator, "kalmannet": KalmanNetEstimator}[kind]
     path = folder / checkpoint
     result = evaluate(env_id, {kind: lambda env: estimator.from_env(env, checkpoint=path)}, episodes=20, seed=10_000,
-                      episode_length_s=2.0).estimators[kind]
+                      episode_length_s=2.0, estimator_model=estimator_model).estimators[kind]
     assert result.rmse_delta_deg == pytest.approx(float(row["delta_rmse_deg"]), rel=1e-6)
     assert result.rmse_omega_rad_s == pytest.approx(float(row["omega_rmse_rad_s"]), rel=1e-6)
     assert result.nll_mean == pytest.approx(float(row["nll"]), rel=1e-6)
