@@ -215,6 +215,8 @@ BOARD_CHECKPOINTS = [
     ("kundur", 16, "kalmannet", "kalmannet-Kundur-Clean-v1-two-axis-2s.pt", "psdse_gym/Kundur-Clean-v1", "two-axis"),
     ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39, "exact"),
     ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39, "exact"),
+    ("ne39", 17, "kalmannet", "kalmannet-NewEngland39Detailed-LowRate-v1-2s.pt",
+     "psdse_gym/NewEngland39Detailed-LowRate-v1", "exact"),
 ]
 
 
