@@ -101,14 +101,14 @@ class NumpyModel:
         numpy's warnings (`KalmanNetNet.restart_lost` restarts and counts it).
         """
         if self._wants_gradient(x):
-            return _Transition.apply(x, stage, self)
+            return _ThroughJacobian.apply(x, stage, self, "f")
         with np.errstate(over="ignore", invalid="ignore"):
             return torch.as_tensor(self.model.f(_numpy(x), _numpy(stage)), dtype=DTYPE)
 
     def h(self, x: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
         """Noise-free measurements ``(B, [K,] m)`` of ``x`` in ``stage`` (gradient and overflow as in `f`)."""
         if self._wants_gradient(x):
-            return _Measurement.apply(x, stage, self)
+            return _ThroughJacobian.apply(x, stage, self, "h")
         with np.errstate(over="ignore", invalid="ignore"):
             return torch.as_tensor(self.model.h(_numpy(x), _numpy(stage)), dtype=DTYPE)
 
@@ -140,37 +140,23 @@ def _finite_rows(value: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
     return np.where(finite[:, None, None], jacobian, 0.0)
 
 
-class _Transition(torch.autograd.Function):
-    """f of `NumpyModel` with the backward ``g^T F`` (F by the model's ``gradient`` Jacobian)."""
+class _ThroughJacobian(torch.autograd.Function):
+    """f or h (``function``) of `NumpyModel` with the backward ``g^T J``: J is F by the model's
+    ``gradient`` Jacobian for f, H for h."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, stage: torch.Tensor, bridge: NumpyModel) -> torch.Tensor:
-        model = bridge.model
-        jacobian = model.f_jacobian_averaged if bridge.gradient == "averaged" else model.f_jacobian
+    def forward(ctx, x: torch.Tensor, stage: torch.Tensor, bridge: NumpyModel, function: str) -> torch.Tensor:
+        model, x_np, stage_np = bridge.model, _numpy(x), _numpy(stage)
         with np.errstate(over="ignore", invalid="ignore"):
-            value, f_x = jacobian(_numpy(x), _numpy(stage))
-        ctx.save_for_backward(torch.as_tensor(_finite_rows(value, f_x), dtype=DTYPE))
+            if function == "f":
+                jacobian = model.f_jacobian_averaged if bridge.gradient == "averaged" else model.f_jacobian
+                value, jac = jacobian(x_np, stage_np)
+            else:
+                value, jac = model.h(x_np, stage_np), model.h_jacobian(x_np, stage_np)
+        ctx.save_for_backward(torch.as_tensor(_finite_rows(value, jac), dtype=DTYPE))
         return torch.as_tensor(value, dtype=DTYPE)
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
-        (f_x,) = ctx.saved_tensors
-        return (grad[:, None, :] @ f_x)[:, 0], None, None
-
-
-class _Measurement(torch.autograd.Function):
-    """h of `NumpyModel` with the backward ``g^T H``."""
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor, stage: torch.Tensor, bridge: NumpyModel) -> torch.Tensor:
-        x_np, stage_np = _numpy(x), _numpy(stage)
-        with np.errstate(over="ignore", invalid="ignore"):
-            value = bridge.model.h(x_np, stage_np)
-            h_x = bridge.model.h_jacobian(x_np, stage_np)
-        ctx.save_for_backward(torch.as_tensor(_finite_rows(value, h_x), dtype=DTYPE))
-        return torch.as_tensor(value, dtype=DTYPE)
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
-        (h_x,) = ctx.saved_tensors
-        return (grad[:, None, :] @ h_x)[:, 0], None, None
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None, None, None]:
+        (jac,) = ctx.saved_tensors
+        return (grad[:, None, :] @ jac)[:, 0], None, None, None
