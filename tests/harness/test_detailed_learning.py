@@ -117,7 +117,6 @@ def test_the_numpy_model_is_the_detailed_model_and_passes_gradients_through_the_
     envs.close()
 
 
-
 @pytest.mark.parametrize("gradient", ["exact", "averaged"])
 def test_the_numpy_models_gradient_through_f_and_h_is_their_jacobians_vector_product(gradient):
     """With ``gradient``, f and h pass ``g^T F`` and ``g^T H``: against central differences of
@@ -166,9 +165,10 @@ def test_the_numpy_models_gradient_through_f_and_h_is_their_jacobians_vector_pro
 
 
 def test_a_kalmannet_trained_with_the_gradient_through_the_model_passes_it_back_across_reports(detailed_data):
-    """``model_gradient``: the loss of a window's last report reaches the gain of its first one
-    only through f (the gain's GRU state also carries it; with f's gradient the share that
-    passes the prior must differ); a configuration it does not apply to is refused, naming it."""
+    """``model_gradient``: the loss at a window's last report reaches the earlier gains along the
+    gain GRU's state and features in either case, and with the gradient through the model also
+    through each prior ``f(x^+)``, so the weights' gradients differ (and stay finite); a
+    configuration it does not apply to is refused, naming it."""
     torch = pytest.importorskip("torch")
     from psdse_harness.training import Trainer, TrainConfig, TrainingError
 
@@ -195,38 +195,53 @@ def test_a_kalmannet_trained_with_the_gradient_through_the_model_passes_it_back_
     with pytest.raises(TrainingError, match="model_gradient must be one of"):
         TrainConfig(model="kalmannet", env_id=ENV, model_gradient="yes")
 
-#: The detailed boards' learned checkpoints: (page folder, part, estimator, checkpoint file, env id,
-#: estimator model).
-NE39 = "psdse_gym/NewEngland39Detailed-Clean-v1"
-BOARD_CHECKPOINTS = [
-    ("kundur", 8, "gru", "gru-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1", "exact"),
-    ("kundur", 9, "kalmannet", "kalmannet-Kundur-Clean-v1-2s.pt", "psdse_gym/Kundur-Clean-v1", "exact"),
-    ("kundur", 10, "kalmannet", "kalmannet-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1", "exact"),
-    ("kundur", 11, "gru", "gru-Kundur-ModelError-v1-2s.pt", "psdse_gym/Kundur-ModelError-v1", "exact"),
-    ("kundur", 13, "kalmannet", "kalmannet-Kundur-BadData-v1-2s.pt", "psdse_gym/Kundur-BadData-v1", "exact"),
-    ("kundur", 14, "kalmannet", "kalmannet-Kundur-UnknownSwitching-v1-2s.pt", "psdse_gym/Kundur-UnknownSwitching-v1",
-     "exact"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-LowRate-v1-2s.pt", "psdse_gym/Kundur-LowRate-v1", "exact"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Sparse-v1-2s.pt", "psdse_gym/Kundur-Sparse-v1", "exact"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-Dropout-v1-2s.pt", "psdse_gym/Kundur-Dropout-v1", "exact"),
-    ("kundur", 15, "kalmannet", "kalmannet-Kundur-HeavyTail-v1-2s.pt", "psdse_gym/Kundur-HeavyTail-v1", "exact"),
-    ("kundur", 16, "kalmannet", "kalmannet-Kundur-Clean-v1-unknown-input-2s.pt", "psdse_gym/Kundur-Clean-v1",
-     "unknown-input"),
-    ("kundur", 16, "kalmannet", "kalmannet-Kundur-Clean-v1-two-axis-2s.pt", "psdse_gym/Kundur-Clean-v1", "two-axis"),
-    ("kundur", 17, "kalmannet", "kalmannet-Kundur-LowRate-v1-two-axis-2s.pt", "psdse_gym/Kundur-LowRate-v1",
-     "two-axis"),
-    ("kundur", 17, "kalmannet", "kalmannet-Kundur-UnknownSwitching-v1-two-axis-2s.pt",
-     "psdse_gym/Kundur-UnknownSwitching-v1", "two-axis"),
-    ("ne39", 14, "gru", "gru-NewEngland39Detailed-Clean-v1-2s.pt", NE39, "exact"),
-    ("ne39", 15, "kalmannet", "kalmannet-NewEngland39Detailed-Clean-v1-2s.pt", NE39, "exact"),
-    ("ne39", 17, "kalmannet", "kalmannet-NewEngland39Detailed-LowRate-v1-2s.pt",
-     "psdse_gym/NewEngland39Detailed-LowRate-v1", "exact"),
-]
 
+#: The detailed boards' learned checkpoints: (page folder, part, estimator, task, estimator model).
+#: Each file lies beside its page as `_board_checkpoint` names it.
+BOARD_CHECKPOINTS = [
+    ("kundur", 8, "gru", "Clean", "exact"),
+    ("kundur", 9, "kalmannet", "Clean", "exact"),
+    ("kundur", 10, "kalmannet", "ModelError", "exact"),
+    ("kundur", 11, "gru", "ModelError", "exact"),
+    ("kundur", 13, "kalmannet", "BadData", "exact"),
+    ("kundur", 14, "kalmannet", "UnknownSwitching", "exact"),
+    ("kundur", 15, "kalmannet", "LowRate", "exact"),
+    ("kundur", 15, "kalmannet", "Sparse", "exact"),
+    ("kundur", 15, "kalmannet", "Dropout", "exact"),
+    ("kundur", 15, "kalmannet", "HeavyTail", "exact"),
+    ("kundur", 16, "kalmannet", "Clean", "unknown-input"),
+    ("kundur", 16, "kalmannet", "Clean", "two-axis"),
+    ("kundur", 17, "kalmannet", "LowRate", "two-axis"),
+    ("kundur", 17, "kalmannet", "UnknownSwitching", "two-axis"),
+    ("ne39", 14, "gru", "Clean", "exact"),
+    ("ne39", 15, "kalmannet", "Clean", "exact"),
+    ("ne39", 17, "kalmannet", "LowRate", "exact"),
+]
+#: The system of each board page, as its env ids spell it.
+BOARD_SYSTEMS = {"kundur": "Kundur", "ne39": "NewEngland39Detailed"}
+
+
+def _board_checkpoint(page: str, kind: str, task: str, estimator_model: str) -> tuple[str, str]:
+    """``(env id, checkpoint file name)`` of a board cell: ``<kind>-<System>-<task>-v1[-<model>]-2s.pt``,
+    the model named where it is not the exact one."""
+    env_name = f"{BOARD_SYSTEMS[page]}-{task}-v1"
+    model = "" if estimator_model == "exact" else f"-{estimator_model}"
+    return f"psdse_gym/{env_name}", f"{kind}-{env_name}{model}-2s.pt"
+
+
+
+def test_every_checkpoint_beside_a_board_page_is_one_the_slow_test_re_runs():
+    from pathlib import Path
+
+    boards = Path(__file__).resolve().parents[2] / "docs" / "leaderboard-detailed"
+    listed = {boards / page / _board_checkpoint(page, kind, task, model)[1]
+              for page, _, kind, task, model in BOARD_CHECKPOINTS}
+    assert all(path.is_file() for path in listed), sorted(p.name for p in listed if not p.is_file())
+    assert set(boards.glob("*/*.pt")) == listed
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page, part, kind, checkpoint, env_id, estimator_model", BOARD_CHECKPOINTS)
-def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, checkpoint, env_id, estimator_model):
+@pytest.mark.parametrize("page, part, kind, task, estimator_model", BOARD_CHECKPOINTS)
+def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, task, estimator_model):
     """The checkpoint beside a detailed board's page, run by the harness on the board's 20 episodes,
     gives the part's δ and Δω RMSE and NLL (the board's command, without the board)."""
     pytest.importorskip("torch")
@@ -237,10 +252,11 @@ def test_a_boards_learned_checkpoint_gives_its_published_cell(page, part, kind, 
     from baselines.learned.kalmannet import KalmanNetEstimator
     from psdse_harness.evaluate import evaluate
 
+    env_id, checkpoint = _board_checkpoint(page, kind, task, estimator_model)
     folder = Path(__file__).resolve().parents[2] / "docs" / "leaderboard-detailed" / page
     with open(folder / f"leaderboard-{part}.csv", newline="") as handle:
-        task = f"{env_id} [{estimator_model}]"
-        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind and r["task"] == task]
+        column = f"{env_id} [{estimator_model}]"
+        (row,) = [r for r in csv.DictReader(handle) if r["estimator"] == kind and r["task"] == column]
     estimator = {"gru": GRUEstimator, "kalmannet": KalmanNetEstimator}[kind]
     path = folder / checkpoint
     result = evaluate(env_id, {kind: lambda env: estimator.from_env(env, checkpoint=path)}, episodes=20, seed=10_000,
