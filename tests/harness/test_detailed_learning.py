@@ -223,6 +223,7 @@ BOARD_CHECKPOINTS = [
     ("kundur", 20, "kalmannet", "Dropout", "unknown-input"),
     ("kundur", 21, "kalmannet", "HeavyTail", "unknown-input"),
     ("kundur", 21, "kalmannet", "BadData", "unknown-input"),
+    ("kundur", 22, "kalmannet", "UnknownSwitching", "unknown-input"),
     ("ne39", 14, "gru", "Clean", "exact"),
     ("ne39", 15, "kalmannet", "Clean", "exact"),
     ("ne39", 17, "kalmannet", "LowRate", "exact"),
