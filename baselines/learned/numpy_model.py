@@ -101,16 +101,25 @@ class NumpyModel:
         numpy's warnings (`KalmanNetNet.restart_lost` restarts and counts it).
         """
         if self._wants_gradient(x):
-            return _ThroughJacobian.apply(x, stage, self, "f")
+            return _ThroughJacobian.apply(x, stage, self._f_and_jacobian)
         with np.errstate(over="ignore", invalid="ignore"):
             return torch.as_tensor(self.model.f(_numpy(x), _numpy(stage)), dtype=DTYPE)
 
     def h(self, x: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
         """Noise-free measurements ``(B, [K,] m)`` of ``x`` in ``stage`` (gradient and overflow as in `f`)."""
         if self._wants_gradient(x):
-            return _ThroughJacobian.apply(x, stage, self, "h")
+            return _ThroughJacobian.apply(x, stage, self._h_and_jacobian)
         with np.errstate(over="ignore", invalid="ignore"):
             return torch.as_tensor(self.model.h(_numpy(x), _numpy(stage)), dtype=DTYPE)
+
+    def _f_and_jacobian(self, x: np.ndarray, stage: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f and F, F by the Jacobian ``gradient`` names."""
+        jacobian = self.model.f_jacobian_averaged if self.gradient == "averaged" else self.model.f_jacobian
+        return jacobian(x, stage)
+
+    def _h_and_jacobian(self, x: np.ndarray, stage: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """h and H."""
+        return self.model.h(x, stage), self.model.h_jacobian(x, stage)
 
     def _wants_gradient(self, x: torch.Tensor) -> bool:
         if self.gradient == "none" or not (torch.is_grad_enabled() and x.requires_grad):
@@ -141,22 +150,17 @@ def _finite_rows(value: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
 
 
 class _ThroughJacobian(torch.autograd.Function):
-    """f or h (``function``) of `NumpyModel` with the backward ``g^T J``: J is F by the model's
-    ``gradient`` Jacobian for f, H for h."""
+    """A numpy function with its Jacobian, ``value_and_jacobian(x, stage) -> (y (B, .), J (B, ., N))``,
+    as a torch function whose backward is ``g^T J``."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, stage: torch.Tensor, bridge: NumpyModel, function: str) -> torch.Tensor:
-        model, x_np, stage_np = bridge.model, _numpy(x), _numpy(stage)
+    def forward(ctx, x: torch.Tensor, stage: torch.Tensor, value_and_jacobian) -> torch.Tensor:
         with np.errstate(over="ignore", invalid="ignore"):
-            if function == "f":
-                jacobian = model.f_jacobian_averaged if bridge.gradient == "averaged" else model.f_jacobian
-                value, jac = jacobian(x_np, stage_np)
-            else:
-                value, jac = model.h(x_np, stage_np), model.h_jacobian(x_np, stage_np)
+            value, jac = value_and_jacobian(_numpy(x), _numpy(stage))
         ctx.save_for_backward(torch.as_tensor(_finite_rows(value, jac), dtype=DTYPE))
         return torch.as_tensor(value, dtype=DTYPE)
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None, None, None]:
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
         (jac,) = ctx.saved_tensors
-        return (grad[:, None, :] @ jac)[:, 0], None, None, None
+        return (grad[:, None, :] @ jac)[:, 0], None, None

@@ -240,7 +240,6 @@ def _board_checkpoint(page: str, kind: str, task: str, estimator_model: str) -> 
     return f"psdse_gym/{env_name}", f"{kind}-{env_name}{model}-2s.pt"
 
 
-
 def test_every_checkpoint_beside_a_board_page_is_one_the_slow_test_re_runs():
     from pathlib import Path
 
@@ -249,6 +248,7 @@ def test_every_checkpoint_beside_a_board_page_is_one_the_slow_test_re_runs():
               for page, _, kind, task, model in BOARD_CHECKPOINTS}
     assert all(path.is_file() for path in listed), sorted(p.name for p in listed if not p.is_file())
     assert set(boards.glob("*/*.pt")) == listed
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("page, part, kind, task, estimator_model", BOARD_CHECKPOINTS)
